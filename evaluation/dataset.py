@@ -1,0 +1,746 @@
+"""The session dataset format (DESIGN.md, "Dataset format"): reading, validating, writing.
+
+A dataset is a folder holding ``dataset.json`` (name, fps, the list of session files, free
+metadata) and one ``.npz`` per session; a session may also be a CSV file. Everything read from a
+file is untrusted: arrays are loaded with ``allow_pickle=False``, their headers are checked
+before anything is allocated, manifest paths must stay inside the folder, and every violation
+is a ``DatasetError`` naming the file and the field.
+
+Arrays of a session:
+
+========  ==============  ===================================================================
+key       shape, dtype    meaning
+========  ==============  ===================================================================
+t         (N,) float64    seconds, strictly increasing                               required
+q_dhg     (N, 11) float   glove joint angles, rad, ``kinematics.DEXMO_JOINTS`` order  optional
+q_arh     (N, 16) float   Allegro joint angles, rad, joint_0.0 … joint_15.0           optional
+psi       (N,) float64    reference object angle, rad; NaN = no reference there       required
+psi_vis   (N,) float64    ArUco angle, rad; NaN where a marker was not found          optional
+object    () str          object name                                    optional (``unknown``)
+========  ==============  ===================================================================
+
+Any other key is kept in ``Session.extra`` and reported with a ``DatasetWarning``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import shutil
+import tempfile
+import warnings
+import zipfile
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "ARRAY_KEYS",
+    "FORMAT",
+    "MAX_ARRAY_ELEMENTS",
+    "OPTIONAL_ARRAYS",
+    "Dataset",
+    "DatasetError",
+    "DatasetWarning",
+    "Session",
+    "load_dataset",
+    "load_session",
+    "save_dataset",
+]
+
+#: The format tag written into every ``dataset.json``.
+FORMAT = "teleop-intent-dataset/1"
+#: Keys of the arrays the format defines, in file order.
+ARRAY_KEYS = ("t", "q_dhg", "q_arh", "psi", "psi_vis", "object")
+#: Arrays a session may lack.
+OPTIONAL_ARRAYS = ("q_dhg", "q_arh", "psi_vis")
+#: The largest array (in elements) a session file may hold: 10^8 (800 MB of float64, about
+#: 900 hours at 30 fps). Checked on the header, before anything is allocated.
+MAX_ARRAY_ELEMENTS = 100_000_000
+#: The largest ``dataset.json`` read (bytes).
+MAX_MANIFEST_BYTES = 16 * 1024 * 1024
+
+_WIDTH = {"q_dhg": 11, "q_arh": 16}
+_CSV_PREFIX = {"q_dhg": "dhg", "q_arh": "arh"}
+_DEFAULT_OBJECT = "unknown"
+
+
+class DatasetError(ValueError):
+    """A dataset or session file violates the format.
+
+    Attributes
+    ----------
+    file : str
+        The file (or folder) at fault.
+    field : str or None
+        The array, column or manifest field at fault, where there is one.
+    """
+
+    def __init__(self, file: str | os.PathLike[str], field: str | None, message: str) -> None:
+        self.file = str(file)
+        self.field = field
+        where = f"{self.file}: {field}: " if field else f"{self.file}: "
+        super().__init__(where + message)
+
+
+class DatasetWarning(UserWarning):
+    """Something in a dataset is odd but usable (e.g. an unknown key, kept)."""
+
+
+# -- Session -------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Session:
+    """One recorded (or simulated) session, with validated arrays.
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Time stamps in s, strictly increasing, finite.
+    psi : ndarray, shape (N,)
+        Reference object angle in rad; NaN where there is no reference (never scored, never a
+        training target); no inf.
+    q_dhg : ndarray, shape (N, 11), optional
+        Glove joint angles in rad (finite).
+    q_arh : ndarray, shape (N, 16), optional
+        Allegro joint angles in rad (finite).
+    psi_vis : ndarray, shape (N,), optional
+        ArUco angle in rad, NaN where not detected; no inf.
+    object : str
+        Object name.
+    name : str
+        Session name (the file stem when loaded).
+    source : str
+        Where it was read from (for error messages); empty when built in memory.
+    extra : mapping of str to ndarray
+        Arrays of unknown keys, kept as read.
+    meta : mapping
+        Free per-session facts (from the manifest entry, e.g. the link delay).
+    """
+
+    t: NDArray[np.float64]
+    psi: NDArray[np.float64]
+    q_dhg: NDArray[np.float64] | None = None
+    q_arh: NDArray[np.float64] | None = None
+    psi_vis: NDArray[np.float64] | None = None
+    object: str = _DEFAULT_OBJECT
+    name: str = "session"
+    source: str = ""
+    extra: Mapping[str, NDArray[Any]] = field(default_factory=dict)
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        src = self.source or f"<session {self.name}>"
+        t = _float_array(src, "t", self.t)
+        if t.ndim != 1:
+            raise DatasetError(src, "t", f"must have shape (N,), got {t.shape}")
+        n = t.shape[0]
+        if n == 0:
+            raise DatasetError(src, "t", "the session is empty (N = 0)")
+        if not np.all(np.isfinite(t)):
+            raise DatasetError(src, "t", "must be finite (found NaN or inf)")
+        if n > 1 and not np.all(np.diff(t) > 0):
+            k = int(np.flatnonzero(np.diff(t) <= 0)[0])
+            raise DatasetError(
+                src, "t", f"must be strictly increasing (t[{k + 1}] = {t[k + 1]!r} <= t[{k}] = {t[k]!r})"
+            )
+        object.__setattr__(self, "t", t)
+        for key in ("psi", "psi_vis"):
+            value = getattr(self, key)
+            if value is None:
+                if key == "psi":
+                    raise DatasetError(src, "psi", "is required")
+                continue
+            a = _float_array(src, key, value)
+            if a.shape != (n,):
+                raise DatasetError(src, key, f"must have shape ({n},) like t, got {a.shape}")
+            if np.any(np.isinf(a)):
+                raise DatasetError(src, key, f"contains inf at frame {int(np.flatnonzero(np.isinf(a))[0])}")
+            object.__setattr__(self, key, a)
+        for key, width in _WIDTH.items():
+            value = getattr(self, key)
+            if value is None:
+                continue
+            a = _float_array(src, key, value)
+            if a.shape != (n, width):
+                raise DatasetError(src, key, f"must have shape ({n}, {width}), got {a.shape}")
+            bad = ~np.isfinite(a)
+            if np.any(bad):
+                r, c = (int(i[0]) for i in np.nonzero(bad))
+                kind = "NaN" if np.isnan(a[r, c]) else "inf"
+                raise DatasetError(src, key, f"contains {kind} at frame {r}, column {c}")
+            object.__setattr__(self, key, a)
+        if not isinstance(self.object, str):
+            raise DatasetError(src, "object", f"must be a string, got {type(self.object).__name__}")
+        for key, a in self.extra.items():
+            if not isinstance(a, np.ndarray):
+                raise DatasetError(src, key, "extra arrays must be numpy arrays")
+        object.__setattr__(self, "extra", dict(self.extra))
+        object.__setattr__(self, "meta", dict(self.meta))
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def __repr__(self) -> str:
+        have = [k for k in OPTIONAL_ARRAYS if self.has(k)]
+        return (
+            f"Session(name={self.name!r}, object={self.object!r}, N={len(self)},"
+            f" duration={self.duration:.1f} s, arrays=t,psi{''.join(',' + k for k in have)})"
+        )
+
+    def has(self, key: str) -> bool:
+        """Whether the session holds array ``key`` (``"q_dhg"``, ``"q_arh"``, ``"psi_vis"`` …)."""
+        if key in ARRAY_KEYS:
+            return key == "object" or getattr(self, key) is not None
+        return key in self.extra
+
+    @property
+    def duration(self) -> float:
+        """t[-1] − t[0], in s."""
+        return float(self.t[-1] - self.t[0])
+
+    @property
+    def fps(self) -> float:
+        """Frame rate from the median time step (0 for a single frame)."""
+        return 0.0 if len(self) < 2 else float(1.0 / np.median(np.diff(self.t)))
+
+    def slice(self, start: int, stop: int, label: str | None = None) -> Session:
+        """Frames ``start:stop`` as a new session (named ``name[label]`` if a label is given)."""
+        sl = slice(start, stop)
+        if not 0 <= start < stop <= len(self):
+            raise ValueError(f"{self.name}: cannot take frames {start}:{stop} of {len(self)}")
+
+        def cut(a: NDArray | None) -> NDArray | None:
+            return None if a is None else a[sl]
+
+        extra = {k: v[sl] if v.ndim >= 1 and v.shape[0] == len(self) else v for k, v in self.extra.items()}
+        return replace(
+            self,
+            t=self.t[sl],
+            psi=self.psi[sl],
+            q_dhg=cut(self.q_dhg),
+            q_arh=cut(self.q_arh),
+            psi_vis=cut(self.psi_vis),
+            name=f"{self.name}[{label}]" if label else self.name,
+            extra=extra,
+            meta={**self.meta, "frames": [start, stop]},
+        )
+
+    def arrays(self) -> dict[str, NDArray[Any]]:
+        """The arrays as written to ``.npz`` (format keys present, then extras)."""
+        out: dict[str, NDArray[Any]] = {"t": self.t}
+        for key in ("q_dhg", "q_arh", "psi", "psi_vis"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        out["object"] = np.array(self.object)
+        out.update(self.extra)
+        return out
+
+    # -- npz ------------------------------------------------------------------------------------
+    def to_npz(self, path: str | os.PathLike[str]) -> Path:
+        """Write the session as ``.npz`` (atomically: temporary file, then rename)."""
+        path = Path(path)
+        with _atomic_file(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **self.arrays())
+        return path
+
+    @classmethod
+    def from_npz(
+        cls, path: str | os.PathLike[str], *, name: str | None = None, meta: Mapping | None = None
+    ) -> Session:
+        """Read and validate a ``.npz`` session (never unpickles)."""
+        path = Path(path)
+        arrays = _read_npz(path)
+        return cls._from_arrays(path, arrays, name=name or path.stem, meta=meta or {})
+
+    @classmethod
+    def _from_arrays(
+        cls, path: Path, arrays: dict[str, NDArray[Any]], *, name: str, meta: Mapping
+    ) -> Session:
+        src = str(path)
+        for key in ("t", "psi"):
+            if key not in arrays:
+                raise DatasetError(src, key, f"is required but missing (keys present: {sorted(arrays)})")
+        obj = _DEFAULT_OBJECT
+        if "object" in arrays:
+            o = arrays["object"]
+            if o.dtype.kind != "U" or o.shape != ():
+                raise DatasetError(src, "object", f"must be a 0-d string array, got dtype {o.dtype}, shape {o.shape}")
+            obj = str(o)
+        extra = {k: v for k, v in arrays.items() if k not in ARRAY_KEYS}
+        if extra:
+            warnings.warn(
+                f"{src}: unknown key(s) {sorted(extra)} kept in Session.extra",
+                DatasetWarning,
+                stacklevel=3,
+            )
+        return cls(
+            t=arrays["t"],
+            psi=arrays["psi"],
+            q_dhg=arrays.get("q_dhg"),
+            q_arh=arrays.get("q_arh"),
+            psi_vis=arrays.get("psi_vis"),
+            object=obj,
+            name=name,
+            source=src,
+            extra=extra,
+            meta=meta,
+        )
+
+    # -- csv ------------------------------------------------------------------------------------
+    def csv_columns(self) -> list[str]:
+        """The CSV header of this session (absent arrays have no columns)."""
+        cols = ["t"]
+        for key in ("q_dhg", "q_arh"):
+            if getattr(self, key) is not None:
+                cols += [f"{_CSV_PREFIX[key]}_{i}" for i in range(_WIDTH[key])]
+        cols.append("psi")
+        if self.psi_vis is not None:
+            cols.append("psi_vis")
+        cols.append("object")
+        return cols
+
+    def to_csv(self, path: str | os.PathLike[str], comments: Sequence[str] = ()) -> Path:
+        """Write the session as CSV (``#`` comment lines first; floats to full precision).
+
+        Extra arrays are not written (CSV has only the format's columns).
+        """
+        path = Path(path)
+        blocks: list[NDArray[np.float64]] = [self.t[:, None]]
+        for key in ("q_dhg", "q_arh"):
+            if getattr(self, key) is not None:
+                blocks.append(getattr(self, key))
+        blocks.append(self.psi[:, None])
+        if self.psi_vis is not None:
+            blocks.append(self.psi_vis[:, None])
+        table = np.concatenate(blocks, axis=1)  # (N, columns without object)
+        with _atomic_file(path) as tmp:
+            with open(tmp, "w", newline="", encoding="utf-8") as fh:
+                for line in comments:
+                    for part in str(line).splitlines() or [""]:
+                        fh.write(f"# {part}\n")
+                w = csv.writer(fh)
+                w.writerow(self.csv_columns())
+                for row in table:
+                    w.writerow([_fmt(v) for v in row] + [self.object])
+        return path
+
+    @classmethod
+    def from_csv(
+        cls, path: str | os.PathLike[str], *, name: str | None = None, meta: Mapping | None = None
+    ) -> Session:
+        """Read and validate a CSV session (columns ``t, dhg_0..dhg_10, arh_0..arh_15, psi,
+        psi_vis, object``; glove, Allegro and ``psi_vis`` columns optional; ``#`` lines are
+        comments, kept in ``meta["comments"]``)."""
+        path = Path(path)
+        src = str(path)
+        try:
+            size = path.stat().st_size
+        except OSError as exc:
+            raise DatasetError(src, None, f"cannot read the file ({exc.strerror})") from exc
+        if size > MAX_ARRAY_ELEMENTS * 8:
+            raise DatasetError(src, None, f"{size} bytes is larger than the {MAX_ARRAY_ELEMENTS * 8} allowed")
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as exc:
+            raise DatasetError(src, None, f"is not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
+        comments = [ln[1:].strip() for ln in text.splitlines() if ln.startswith("#")]
+        body = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
+        if not body:
+            raise DatasetError(src, None, "has no header row")
+        rows = list(csv.reader(io.StringIO("\n".join(body))))
+        header = [h.strip() for h in rows[0]]
+        if len(set(header)) != len(header):
+            dup = sorted({h for h in header if header.count(h) > 1})
+            raise DatasetError(src, dup[0], "column appears more than once")
+        col = {h: i for i, h in enumerate(header)}
+        data = rows[1:]
+        if not data:
+            raise DatasetError(src, None, "has a header but no rows")
+        for k, row in enumerate(data):
+            if len(row) != len(header):
+                raise DatasetError(src, None, f"row {k + 1} has {len(row)} fields, the header {len(header)}")
+
+        def numbers(name: str) -> NDArray[np.float64]:
+            j = col[name]
+            out = np.empty(len(data))
+            for k, row in enumerate(data):
+                s = row[j].strip()
+                try:
+                    out[k] = float(s) if s else math.nan
+                except ValueError:
+                    raise DatasetError(src, name, f"row {k + 1}: {s[:40]!r} is not a number") from None
+            return out
+
+        arrays: dict[str, NDArray[Any]] = {}
+        for key in ("t", "psi"):
+            if key not in col:
+                raise DatasetError(src, key, f"column is required but missing (columns: {header})")
+            arrays[key] = numbers(key)
+        for key, width in _WIDTH.items():
+            names = [f"{_CSV_PREFIX[key]}_{i}" for i in range(width)]
+            present = [n for n in names if n in col]
+            if present and len(present) != width:
+                missing = [n for n in names if n not in col]
+                raise DatasetError(src, key, f"columns incomplete: missing {missing}")
+            if present:
+                arrays[key] = np.stack([numbers(n) for n in names], axis=1)  # (N, width)
+        if "psi_vis" in col:
+            arrays["psi_vis"] = numbers("psi_vis")
+        known = {"t", "psi", "psi_vis", "object"} | {
+            f"{_CSV_PREFIX[k]}_{i}" for k, w in _WIDTH.items() for i in range(w)
+        }
+        unknown = [h for h in header if h not in known]
+        if unknown:
+            warnings.warn(f"{src}: unknown column(s) {unknown} ignored", DatasetWarning, stacklevel=2)
+        obj = _DEFAULT_OBJECT
+        if "object" in col:
+            names = {row[col["object"]].strip() for row in data}
+            if len(names) != 1:
+                raise DatasetError(src, "object", f"must be the same on every row, found {sorted(names)[:5]}")
+            obj = names.pop() or _DEFAULT_OBJECT
+        m = dict(meta or {})
+        if comments:
+            m["comments"] = comments
+        return cls(
+            t=arrays["t"],
+            psi=arrays["psi"],
+            q_dhg=arrays.get("q_dhg"),
+            q_arh=arrays.get("q_arh"),
+            psi_vis=arrays.get("psi_vis"),
+            object=obj,
+            name=name or path.stem,
+            source=src,
+            meta=m,
+        )
+
+
+# -- Dataset -------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Dataset:
+    """A named collection of sessions at one frame rate.
+
+    Attributes
+    ----------
+    name : str
+    fps : float
+        Nominal frame rate (Hz).
+    sessions : tuple of Session
+    meta : mapping
+        Free metadata (for a synthetic dataset: the world's config and seed).
+    path : Path or None
+        The folder it was read from.
+    """
+
+    name: str
+    fps: float
+    sessions: tuple[Session, ...]
+    meta: Mapping[str, Any] = field(default_factory=dict)
+    path: Path | None = None
+
+    def __post_init__(self) -> None:
+        src = str(self.path or f"<dataset {self.name}>")
+        if not (isinstance(self.fps, (int, float)) and math.isfinite(self.fps) and self.fps > 0):
+            raise DatasetError(src, "fps", f"must be a positive number, got {self.fps!r}")
+        object.__setattr__(self, "fps", float(self.fps))
+        object.__setattr__(self, "sessions", tuple(self.sessions))
+        names = [s.name for s in self.sessions]
+        if len(set(names)) != len(names):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise DatasetError(src, "sessions", f"session names must be unique, repeated: {dup}")
+
+    def __len__(self) -> int:
+        return len(self.sessions)
+
+    def __iter__(self) -> Iterator[Session]:
+        return iter(self.sessions)
+
+    def __getitem__(self, key: int | str) -> Session:
+        if isinstance(key, str):
+            for s in self.sessions:
+                if s.name == key:
+                    return s
+            raise KeyError(f"no session {key!r}; sessions: {[s.name for s in self.sessions]}")
+        return self.sessions[key]
+
+    @property
+    def objects(self) -> tuple[str, ...]:
+        """Object names, sorted, each once."""
+        return tuple(sorted({s.object for s in self.sessions}))
+
+    def where(self, **meta: Any) -> tuple[Session, ...]:
+        """Sessions whose ``meta`` has all the given values (e.g. ``kind="task"``)."""
+        return tuple(s for s in self.sessions if all(s.meta.get(k) == v for k, v in meta.items()))
+
+
+def load_session(path: str | os.PathLike[str]) -> Session:
+    """Read one session file, ``.npz`` or ``.csv``."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(path, None, "no such file")
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        return Session.from_npz(path)
+    if suffix == ".csv":
+        return Session.from_csv(path)
+    raise DatasetError(path, None, f"unknown session file type {suffix!r}: expected .npz or .csv")
+
+
+def load_dataset(path: str | os.PathLike[str]) -> Dataset:
+    """Read and validate a dataset folder (or a single ``.npz``/``.csv`` session file).
+
+    Parameters
+    ----------
+    path : path
+        A folder with ``dataset.json``, or one session file (then the dataset holds just it,
+        with the frame rate of its time stamps).
+
+    Raises
+    ------
+    DatasetError
+        For every violation of the format, naming the file and the field.
+    """
+    path = Path(path)
+    if path.is_file():
+        s = load_session(path)
+        fps = s.fps if s.fps > 0 else 30.0
+        return Dataset(name=path.stem, fps=fps, sessions=(s,), path=path)
+    if not path.is_dir():
+        raise DatasetError(path, None, "no such dataset folder or session file")
+    manifest_path = path / "dataset.json"
+    if not manifest_path.is_file():
+        raise DatasetError(manifest_path, None, "missing: a dataset folder needs a dataset.json")
+    if manifest_path.stat().st_size > MAX_MANIFEST_BYTES:
+        raise DatasetError(manifest_path, None, f"larger than {MAX_MANIFEST_BYTES} bytes")
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatasetError(manifest_path, None, f"is not valid JSON ({exc})") from exc
+    if not isinstance(manifest, dict):
+        raise DatasetError(manifest_path, None, "must hold a JSON object")
+    fmt = manifest.get("format", FORMAT)
+    if fmt != FORMAT:
+        raise DatasetError(manifest_path, "format", f"{fmt!r} is not {FORMAT!r}")
+    name = manifest.get("name", path.name)
+    if not isinstance(name, str):
+        raise DatasetError(manifest_path, "name", "must be a string")
+    fps = manifest.get("fps")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)):
+        raise DatasetError(manifest_path, "fps", f"must be a number, got {fps!r}")
+    entries = manifest.get("sessions")
+    if not isinstance(entries, list) or not entries:
+        raise DatasetError(manifest_path, "sessions", "must be a non-empty list of session files")
+    meta = manifest.get("meta", {})
+    if not isinstance(meta, dict):
+        raise DatasetError(manifest_path, "meta", "must be a JSON object")
+    root = path.resolve()
+    sessions = []
+    for k, entry in enumerate(entries):
+        where = f"sessions[{k}]"
+        if isinstance(entry, str):
+            entry = {"file": entry}
+        if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
+            raise DatasetError(manifest_path, where, "must be a file name or an object with a 'file' string")
+        file = _confined(manifest_path, where, root, entry["file"])
+        facts = {k2: v for k2, v in entry.items() if k2 != "file"}
+        if not file.is_file():
+            raise DatasetError(file, None, f"listed in {manifest_path.name} ({where}) but missing")
+        suffix = file.suffix.lower()
+        if suffix == ".npz":
+            s = Session.from_npz(file, meta=facts)
+        elif suffix == ".csv":
+            s = Session.from_csv(file, meta=facts)
+        else:
+            raise DatasetError(manifest_path, where, f"{entry['file']!r}: expected a .npz or .csv file")
+        sessions.append(s)
+    return Dataset(name=name, fps=fps, sessions=tuple(sessions), meta=meta, path=path)
+
+
+def save_dataset(
+    dataset_or_sessions: Dataset | Iterable[Session],
+    path: str | os.PathLike[str],
+    *,
+    name: str | None = None,
+    fps: float | None = None,
+    meta: Mapping[str, Any] | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Write a dataset folder: ``dataset.json`` and one ``.npz`` per session.
+
+    The folder is written under a temporary name beside ``path`` and renamed into place, so an
+    interrupted write leaves no half-written dataset. An existing non-empty ``path`` is refused
+    unless ``overwrite``.
+
+    Parameters
+    ----------
+    dataset_or_sessions : Dataset or iterable of Session
+    path : path
+        The dataset folder to create.
+    name, fps, meta :
+        Override (or, for plain sessions, give) the dataset's name, frame rate and metadata.
+        ``fps`` defaults to that of the first session.
+    overwrite : bool
+        Replace an existing non-empty folder.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    path = Path(path)
+    if isinstance(dataset_or_sessions, Dataset):
+        ds = dataset_or_sessions
+        sessions = list(ds.sessions)
+        name = name or ds.name
+        fps = fps or ds.fps
+        meta = {**ds.meta, **(meta or {})}
+    else:
+        sessions = list(dataset_or_sessions)
+        if not sessions:
+            raise ValueError("save_dataset needs at least one session")
+        fps = fps or sessions[0].fps or 30.0
+        meta = dict(meta or {})
+    name = name or path.name
+    Dataset(name=name, fps=fps, sessions=tuple(sessions))  # validates names and fps
+    if path.exists() and (not path.is_dir() or any(path.iterdir())) and not overwrite:
+        raise FileExistsError(f"{path} exists and is not empty; pass overwrite=True (CLI: --force)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        entries = []
+        for s in sessions:
+            file = f"{_safe_stem(s.name)}.npz"
+            np.savez_compressed(tmp / file, **s.arrays())
+            entries.append({"file": file, **_jsonable(s.meta)})
+        manifest = {
+            "format": FORMAT,
+            "name": name,
+            "fps": fps,
+            "sessions": entries,
+            "meta": _jsonable(meta),
+        }
+        (tmp / "dataset.json").write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+        if path.exists():
+            old = path.with_name(f".{path.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            path.rename(old)
+            tmp.rename(path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return path
+
+
+# -- helpers -------------------------------------------------------------------------------------
+def _float_array(src: str, key: str, value: Any) -> NDArray[np.float64]:
+    a = np.asarray(value)
+    if a.dtype.kind not in "fiu" or a.dtype.kind == "b":
+        raise DatasetError(src, key, f"must hold numbers, got dtype {a.dtype}")
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _fmt(v: float) -> str:
+    return "nan" if math.isnan(v) else repr(float(v))
+
+
+def _safe_stem(name: str) -> str:
+    keep = "".join(c if c.isalnum() or c in "-_." else "_" for c in name).strip(".")
+    return keep or "session"
+
+
+def _jsonable(obj: Any) -> Any:
+    """Metadata as plain JSON (numpy scalars and arrays turned into numbers and lists)."""
+    return json.loads(json.dumps(obj, default=_json_default))
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"cannot store {type(o).__name__} in dataset.json metadata")
+
+
+def _confined(manifest: Path, where: str, root: Path, rel: str) -> Path:
+    """The manifest's file entry as a path inside ``root``, or a DatasetError."""
+    p = Path(rel)
+    if p.is_absolute() or rel.startswith(("/", "\\")) or (len(rel) > 1 and rel[1] == ":"):
+        raise DatasetError(manifest, where, f"{rel!r} is an absolute path; entries must be relative to the dataset folder")
+    if ".." in p.parts:
+        raise DatasetError(manifest, where, f"{rel!r} leaves the dataset folder ('..')")
+    full = (root / p).resolve()
+    if not full.is_relative_to(root):
+        raise DatasetError(manifest, where, f"{rel!r} resolves outside the dataset folder (a link?)")
+    return full
+
+
+def _read_npz(path: Path) -> dict[str, NDArray[Any]]:
+    """Arrays of an ``.npz``, each header checked (dtype, size) before its data is read."""
+    src = str(path)
+    try:
+        zf = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise DatasetError(src, None, f"is not a valid .npz (zip) file ({exc})") from exc
+    out: dict[str, NDArray[Any]] = {}
+    with zf:
+        for info in zf.infolist():
+            key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            try:
+                with zf.open(info) as fh:
+                    version = np.lib.format.read_magic(fh)
+                    if version == (1, 0):
+                        shape, _fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+                    elif version == (2, 0):
+                        shape, _fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+                    else:
+                        raise DatasetError(src, key, f".npy format version {version} is not supported")
+                    if dtype.hasobject:
+                        raise DatasetError(
+                            src, key, "is a pickled (object) array; refused: sessions are loaded without pickle"
+                        )
+                    count = math.prod(shape)
+                    if count > MAX_ARRAY_ELEMENTS:
+                        raise DatasetError(
+                            src, key, f"declares {count} elements, more than the {MAX_ARRAY_ELEMENTS} allowed"
+                        )
+                with zf.open(info) as fh:
+                    out[key] = np.lib.format.read_array(fh, allow_pickle=False)
+            except DatasetError:
+                raise
+            except (ValueError, OSError, EOFError, zipfile.BadZipFile, RuntimeError) as exc:
+                raise DatasetError(src, key, f"cannot be read as an array ({exc})") from exc
+            except Exception as exc:  # zlib.error and the like from a corrupt member
+                raise DatasetError(src, key, f"cannot be read as an array ({type(exc).__name__}: {exc})") from exc
+    return out
+
+
+class _atomic_file:
+    """Context manager: yields a temporary path beside ``path``; renames it into place on success."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __enter__(self) -> Path:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+        os.close(fd)
+        self.tmp = Path(name)
+        return self.tmp
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is None:
+            os.replace(self.tmp, self.path)
+        else:
+            self.tmp.unlink(missing_ok=True)

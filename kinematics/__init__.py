@@ -1,0 +1,24 @@
+"""Kinematics of the Allegro hand and the Dexmo-like glove (Pinocchio; imports nothing of ours).
+
+>>> from kinematics import AllegroHand
+>>> AllegroHand().fingertips([0.0] * 16).shape
+(4, 3)
+"""
+
+from kinematics.allegro import FINGERS, TIP_FRAMES, AllegroHand, Side, allegro_urdf_path
+from kinematics.glove import DEXMO_JOINTS, GloveJoint, glove_limits
+from kinematics.psi import FKAngleConfig, FKAngleEstimator, grasp_angle
+
+__all__ = [
+    "DEXMO_JOINTS",
+    "FINGERS",
+    "TIP_FRAMES",
+    "AllegroHand",
+    "FKAngleConfig",
+    "FKAngleEstimator",
+    "GloveJoint",
+    "Side",
+    "allegro_urdf_path",
+    "glove_limits",
+    "grasp_angle",
+]
