@@ -532,8 +532,8 @@ def load_dataset(path: str | os.PathLike[str]) -> Dataset:
     if not isinstance(name, str):
         raise DatasetError(manifest_path, "name", "must be a string")
     fps = manifest.get("fps")
-    if isinstance(fps, bool) or not isinstance(fps, (int, float)):
-        raise DatasetError(manifest_path, "fps", f"must be a number, got {fps!r}")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (0 < fps < math.inf):
+        raise DatasetError(manifest_path, "fps", f"must be a positive number, got {fps!r}")
     entries = manifest.get("sessions")
     if not isinstance(entries, list) or not entries:
         raise DatasetError(manifest_path, "sessions", "must be a non-empty list of session files")
