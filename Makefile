@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/teleop-intent demo --out $(DEMO_OUT) --force
+	$(VENV)/bin/teleop-intent fk --q 0.1,0.6,0.5,0.4,0,0.6,0.5,0.4,-0.1,0.6,0.5,0.4,1.2,0.5,0.4,0.4
 
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
