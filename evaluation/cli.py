@@ -101,7 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(func=_cmd_info)
 
     fk = sub.add_parser("fk", help="fingertip positions of the Allegro hand for one joint vector")
-    fk.add_argument("--q", help="16 comma-separated joint angles in rad (joint_0.0 … joint_15.0); default zeros")
+    fk.add_argument(
+        "--q", help="16 comma-separated joint angles in rad (joint_0.0 … joint_15.0); default zeros"
+    )
     fk.add_argument("--side", choices=["right", "left"], default="right")
     fk.set_defaults(func=_cmd_fk)
     return p

@@ -272,7 +272,9 @@ class Session:
         if "object" in arrays:
             o = arrays["object"]
             if o.dtype.kind != "U" or o.shape != ():
-                raise DatasetError(src, "object", f"must be a 0-d string array, got dtype {o.dtype}, shape {o.shape}")
+                raise DatasetError(
+                    src, "object", f"must be a 0-d string array, got dtype {o.dtype}, shape {o.shape}"
+                )
             obj = str(o)
         extra = {k: v for k, v in arrays.items() if k not in ARRAY_KEYS}
         if extra:
@@ -677,7 +679,9 @@ def _confined(manifest: Path, where: str, root: Path, rel: str) -> Path:
     """The manifest's file entry as a path inside ``root``, or a DatasetError."""
     p = Path(rel)
     if p.is_absolute() or rel.startswith(("/", "\\")) or (len(rel) > 1 and rel[1] == ":"):
-        raise DatasetError(manifest, where, f"{rel!r} is an absolute path; entries must be relative to the dataset folder")
+        raise DatasetError(
+            manifest, where, f"{rel!r} is an absolute path; entries must be relative to the dataset folder"
+        )
     if ".." in p.parts:
         raise DatasetError(manifest, where, f"{rel!r} leaves the dataset folder ('..')")
     full = (root / p).resolve()
@@ -708,7 +712,7 @@ def _read_npz(path: Path) -> dict[str, NDArray[Any]]:
                         raise DatasetError(src, key, f".npy format version {version} is not supported")
                     if dtype.hasobject:
                         raise DatasetError(
-                            src, key, "is a pickled (object) array; refused: sessions are loaded without pickle"
+                            src, key, "is a pickled (object) array; refused: sessions load without pickle"
                         )
                     count = math.prod(shape)
                     if count > MAX_ARRAY_ELEMENTS:
@@ -722,7 +726,9 @@ def _read_npz(path: Path) -> dict[str, NDArray[Any]]:
             except (ValueError, OSError, EOFError, zipfile.BadZipFile, RuntimeError) as exc:
                 raise DatasetError(src, key, f"cannot be read as an array ({exc})") from exc
             except Exception as exc:  # zlib.error and the like from a corrupt member
-                raise DatasetError(src, key, f"cannot be read as an array ({type(exc).__name__}: {exc})") from exc
+                raise DatasetError(
+                    src, key, f"cannot be read as an array ({type(exc).__name__}: {exc})"
+                ) from exc
     return out
 
 

@@ -80,8 +80,8 @@ def chronological_split(
     if gap < 0:
         raise ValueError(f"gap must be >= 0, got {gap}")
     usable = n - 2 * gap
-    n_val = int(math.floor(f[1] * usable))
-    n_test = int(math.floor(f[2] * usable))
+    n_val = math.floor(f[1] * usable)
+    n_test = math.floor(f[2] * usable)
     n_train = usable - n_val - n_test
     if min(n_train, n_val, n_test) < gap + 1:
         raise ValueError(

@@ -53,8 +53,8 @@ def sliding_windows(
         raise ValueError(f"x must have shape (N,) or (N, C), got {a.shape}")
     n_win = a.shape[0] - (r - 1) - m  # windows whose target exists, before the stride
     if n_win <= 0:
-        empty_w = np.empty((0, r) + a.shape[1:])
-        return empty_w, np.empty((0,) + a.shape[1:])
+        empty_w = np.empty((0, r, *a.shape[1:]))
+        return empty_w, np.empty((0, *a.shape[1:]))
     v = sliding_window_view(a[: a.shape[0] - m], r, axis=0)  # (N-m-r+1, r) or (.., C, r)
     if a.ndim == 2:
         v = np.moveaxis(v, -1, 1)  # (W, C, r) -> (W, r, C)

@@ -324,7 +324,7 @@ def test_csv_with_nan_in_arh_is_refused(tmp_path: Path) -> None:
     row[header.index("arh_7")] = "nan"
     lines[2] = ",".join(row)
     (tmp_path / "bad.csv").write_text("\n".join(lines) + "\n")
-    with pytest.raises(DatasetError, match="NaN at frame 1, column 7") as err:
+    with pytest.raises(DatasetError, match=r"NaN at frame 1, column 7") as err:
         Session.from_csv(tmp_path / "bad.csv")
     assert err.value.field == "q_arh"
 

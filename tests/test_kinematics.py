@@ -132,7 +132,7 @@ def test_bad_inputs(hand: AllegroHand) -> None:
         hand.fingertips(np.zeros(15))
     with pytest.raises(ValueError, match="finite"):
         hand.fingertips(np.full(16, np.nan))
-    with pytest.raises(ValueError, match="link_3.0_tip"):  # the message lists valid frames
+    with pytest.raises(ValueError, match=r"link_3\.0_tip"):  # the message lists valid frames
         hand.frame_id("no_such_link")
 
 

@@ -15,4 +15,4 @@ BLOCKS = re.findall(r"```python\n(.*?)```", README.read_text(encoding="utf-8"), 
 def test_readme_python_block_runs(k: int, tmp_path: Path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)
     code = compile(BLOCKS[k], f"README.md[python block {k}]", "exec")
-    exec(code, {"__name__": f"readme_{k}"})  # noqa: S102 - the project's own documentation
+    exec(code, {"__name__": f"readme_{k}"})  # the project's own documentation, not user data

@@ -61,7 +61,7 @@ def test_split_by_session_stratifies_by_object_and_never_shares_a_session() -> N
     ss = [session(100, f"{o}{i}", o) for o in ("cuboid", "sphere") for i in range(5)]
     sp = split_sessions(ss, SplitMode.SESSION, seed=3)
     names = [[s.name for s in part] for part in (sp.train, sp.val, sp.test)]
-    flat = sum(names, [])
+    flat = [n for part in names for n in part]
     assert sorted(flat) == sorted(s.name for s in ss) and len(set(flat)) == len(flat)
     for part in (sp.val, sp.test):
         assert {s.object for s in part} == {"cuboid", "sphere"}
