@@ -281,7 +281,7 @@ def test_bad_manifest_fields(tmp_path: Path, manifest: str, field) -> None:
 
 
 def test_missing_manifest_and_folder(tmp_path: Path) -> None:
-    with pytest.raises(DatasetError, match="dataset.json"):
+    with pytest.raises(DatasetError, match=r"dataset\.json"):
         load_dataset(tmp_path)
     with pytest.raises(DatasetError, match="no such"):
         load_dataset(tmp_path / "nowhere")
