@@ -201,7 +201,9 @@ def diebold_mariano(
     gamma = [float(dc[k:] @ dc[: n - k]) / n for k in range(h)]
     lrv = gamma[0] + 2.0 * sum(gamma[1:])
     if lrv <= 0:  # a degenerate (e.g. identical) pair: no evidence either way
-        return DMResult(0.0 if dbar == 0 else math.copysign(math.inf, dbar), 1.0 if dbar == 0 else 0.0, dbar, n, h)
+        if dbar == 0:
+            return DMResult(0.0, 1.0, dbar, n, h)
+        return DMResult(math.copysign(math.inf, dbar), 0.0, dbar, n, h)
     dm = dbar / math.sqrt(lrv / n)
     hln = math.sqrt((n + 1 - 2 * h + h * (h - 1) / n) / n)
     stat = dm * hln
