@@ -23,7 +23,14 @@ import numpy as np
 
 from evaluation.dataset import Session
 
-__all__ = ["Split", "SplitIndices", "SplitMode", "chronological_split", "split_sessions"]
+__all__ = [
+    "Split",
+    "SplitIndices",
+    "SplitMode",
+    "chronological_split",
+    "split_sessions",
+    "train_val_split",
+]
 
 
 class SplitMode(str, enum.Enum):
@@ -162,3 +169,29 @@ def split_sessions(
         val += order[n_test : n_test + n_val]
         train += order[n_test + n_val :]
     return Split(tuple(train), tuple(val), tuple(test), mode, 0)
+
+
+def train_val_split(
+    sessions: Sequence[Session], *, window: int = 20, lookahead: int = 10, val_fraction: float = 0.1
+) -> tuple[tuple[Session, ...], tuple[Session, ...]]:
+    """Cut each session chronologically into train and validation (for a separate test set).
+
+    The last ``val_fraction`` of the frames left after a gap of ``window + lookahead`` frames is
+    validation; the rest before the gap is training.
+    """
+    if not 0 < val_fraction < 1:
+        raise ValueError(f"val_fraction must be in (0, 1), got {val_fraction}")
+    gap = int(window) + int(lookahead)
+    train, val = [], []
+    for s in sessions:
+        usable = len(s) - gap
+        n_val = math.floor(val_fraction * usable)
+        n_train = usable - n_val
+        if min(n_train, n_val) < gap + 1:
+            raise ValueError(
+                f"session {s.name!r}: {len(s)} frames are too few for a train/val split with a"
+                f" gap of {gap} frames"
+            )
+        train.append(s.slice(0, n_train, label="train"))
+        val.append(s.slice(n_train + gap, len(s), label="val"))
+    return tuple(train), tuple(val)

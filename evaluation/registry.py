@@ -1,0 +1,117 @@
+"""The models of a run: what each is called, which stream it reads, how to build it.
+
+Each ``ModelSpec`` builds an unfitted predictor for a lookahead m; the runner fits it on the
+training series (the spec's stream columns only), tunes on validation, and scores it on test.
+A spec whose code or inputs are missing is skipped with the reason, never silently.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from estimators.interface import Predictor
+
+__all__ = ["STREAM_INPUTS", "Family", "ModelSpec", "default_specs"]
+
+
+class Family(str, enum.Enum):
+    """Classical filters vs learned networks (the DM test compares the best of each)."""
+
+    CLASSICAL = "classical"
+    LEARNED = "learned"
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """One model of the run.
+
+    Attributes
+    ----------
+    name : str
+        Model name in the results (``Persistence``, ``KalmanCV``, ``IMM``, ``Encoder`` …).
+    stream : str
+        ``vis``, ``kin``, ``fk`` or ``both``.
+    inputs : tuple of str
+        The stream columns the predictor reads, in order (``("vis", "kin")`` for ``both``).
+    family : Family
+    window : int
+        Its input window r (frames; 1 for a filter).
+    build : callable (lookahead, context) -> Predictor
+        Makes the unfitted predictor.
+    """
+
+    name: str
+    stream: str
+    inputs: tuple[str, ...]
+    family: Family
+    window: int
+    build: Callable[[int, dict[str, Any]], Predictor]
+
+    @property
+    def key(self) -> str:
+        return f"{self.name}/{self.stream}"
+
+
+#: The stream columns each stream label reads: ``both`` is the paper's pair (ψ_vis, ψ_kin);
+#: ``vis+fk`` pairs vision with the FK-geometric estimate (an all-classical pipeline).
+STREAM_INPUTS = {
+    "vis": ("vis",),
+    "kin": ("kin",),
+    "fk": ("fk",),
+    "both": ("vis", "kin"),
+    "vis+fk": ("vis", "fk"),
+}
+
+
+def _classical(name: str, stream: str, make: Callable[[int], Predictor]) -> ModelSpec:
+    return ModelSpec(name, stream, STREAM_INPUTS[stream], Family.CLASSICAL, 1, lambda m, ctx: make(m))
+
+
+def default_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, str]]:
+    """Every model of a default run, and those that could not be built with the reason.
+
+    ``context`` carries run settings a builder may need (``preset``, ``seed``, ``device``,
+    ``fps``, ``windows``).
+    """
+    specs: list[ModelSpec] = []
+    missing: dict[str, str] = {}
+    try:
+        from estimators import (
+            IMMFusion,
+            IMMPredictor,
+            KalmanFusion,
+            KalmanPredictor,
+            MotionModel,
+            Persistence,
+        )
+    except ImportError as exc:  # pragma: no cover - the estimators are part of the project
+        missing["classical filters"] = f"estimators not importable ({exc})"
+    else:
+        for stream in ("vis", "kin", "fk"):
+            specs += [
+                _classical("Persistence", stream, lambda m: Persistence(lookahead=m)),
+                _classical("KalmanCV", stream, lambda m: KalmanPredictor(MotionModel.CV, lookahead=m)),
+                _classical("KalmanCA", stream, lambda m: KalmanPredictor(MotionModel.CA, lookahead=m)),
+                _classical("IMM", stream, lambda m: IMMPredictor(lookahead=m)),
+            ]
+        for stream in ("both", "vis+fk"):
+            specs += [
+                _classical("KalmanFusion", stream, lambda m: KalmanFusion(lookahead=m)),
+                _classical("IMMFusion", stream, lambda m: IMMFusion(lookahead=m)),
+            ]
+    learned, why = _learned_specs(context)
+    specs += learned
+    missing.update(why)
+    return specs, missing
+
+
+def _learned_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, str]]:
+    try:
+        import models  # noqa: F401
+        from models import EncoderPredictor, StackingEnsemble  # noqa: F401
+    except ImportError as exc:
+        return [], {"learned models": f"models not importable ({exc})"}
+    return [], {"learned models": "not wired into the runner yet"}

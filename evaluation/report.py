@@ -1,0 +1,390 @@
+"""The report of a run: ``index.html`` (self-contained), ``report.md``, ``results.json``,
+``results.csv`` and ``figures/*.png``, rendered from a ``Results`` object.
+
+Nothing is computed here that changes a number: the figures and tables show what the runner
+measured. The HTML comes from a Jinja2 template with autoescaping, so every name that comes
+from a dataset (session, object, model metadata) is escaped. The report folder is written under
+a temporary name and moved into place; an existing non-empty folder is refused unless
+``force``.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import io
+import json
+import math
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from evaluation.runner import ROW_FIELDS, Results
+
+__all__ = ["PAPER_TABLE2", "jsonable", "verdict", "write_report"]
+
+#: The paper's Table 2: test MSE / MAE on min-max normalised ψ at m = 1.
+PAPER_TABLE2 = {
+    "kin": {"label": "Kinaesthetic", "mse": 0.001619, "mae": 0.0144},
+    "vis": {"label": "Visual", "mse": 0.006, "mae": 0.02},
+    "both": {"label": "Ensemble", "mse": 0.000937, "mae": 0.008641},
+}
+
+#: Which of our rows stands for each line of the paper's Table 2.
+PAPER_ROWS = {"vis": ("Encoder", "vis"), "kin": ("Encoder", "kin"), "both": ("StackingEnsemble", "both")}
+
+
+def jsonable(obj: Any) -> Any:
+    """Plain JSON values: NaN and inf become null, numpy values plain numbers/lists."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return jsonable(obj.item())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def _fmt(v: Any, spec: str = ".4g") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    if isinstance(v, float):
+        return format(v, spec)
+    return str(v)
+
+
+def verdict(results: Results) -> list[str]:
+    """Plain sentences drawn from the numbers only: who leads at each m, by how much, with its
+    interval; which models the confidence set keeps; the DM test between the best learned and
+    the best classical model."""
+    lines = []
+    for m_str, st in results.statistics.items():
+        m = int(m_str)
+        if not st:
+            continue
+        table = {f"{r['model']}/{r['stream']}": r for r in results.table(m)}
+        best = table[st["best"]]
+        ordered = sorted(table.values(), key=lambda r: r["mse"])
+        runner_up = ordered[1] if len(ordered) > 1 else None
+        s = (
+            f"m = {m} ({m / results.dataset['fps'] * 1000:.0f} ms ahead): {st['best']} leads with RMSE"
+            f" {best['rmse_deg']:.2f}° (MSE {best['mse']:.3g} rad², 95 % interval"
+            f" {best['mse_lo']:.3g}–{best['mse_hi']:.3g})"
+        )
+        if runner_up is not None:
+            gap = 100.0 * (runner_up["mse"] - best["mse"]) / runner_up["mse"]
+            s += f", {gap:.1f} % lower MSE than {runner_up['model']}/{runner_up['stream']}"
+        if math.isfinite(best.get("skill", math.nan)):
+            s += f"; skill over persistence {best['skill']:.2f}"
+        lines.append(s + ".")
+        inc = st["mcs"]["included"]
+        lines.append(
+            f"m = {m}: the {100 * (1 - st['mcs']['size']):.0f} % model confidence set holds {len(inc)} of"
+            f" {len(table)} models: {', '.join(inc)}."
+        )
+        if "dm" in st:
+            dm = st["dm"]
+            better = dm["first"] if dm["mean_diff"] < 0 else dm["second"]
+            sig = "significant" if dm["pvalue"] < 0.05 else "not significant"
+            lines.append(
+                f"m = {m}: best learned {dm['first']} vs best classical {dm['second']}: {better} is more"
+                f" accurate, DM (HLN) statistic {dm['statistic']:.2f}, p = {dm['pvalue']:.3g} ({sig} at 5 %)."
+            )
+    return lines
+
+
+# -- figures -----------------------------------------------------------------------------------
+def _figures(results: Results) -> dict[str, bytes]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9})
+    figs: dict[str, bytes] = {}
+
+    def save(name: str, fig: Any) -> None:
+        buf = io.BytesIO()
+        fig.tight_layout()
+        fig.savefig(buf, format="png")
+        plt.close(fig)
+        figs[name] = buf.getvalue()
+
+    # MSE against lookahead, per model (the paper's ablation)
+    rows = [r for r in results.rows if r["object"] == "all"]
+    if rows:
+        fig, ax = plt.subplots(figsize=(7.5, 4.2))
+        keys = sorted({(r["model"], r["stream"]) for r in rows})
+        for model, stream in keys:
+            rs = sorted((r for r in rows if (r["model"], r["stream"]) == (model, stream)), key=lambda r: r["lookahead"])
+            ms = [r["lookahead"] for r in rs]
+            ax.plot(ms, [r["rmse_deg"] for r in rs], marker="o", ms=3,
+                    ls="-" if rs[0]["family"] == "learned" else "--", label=f"{model}/{stream}")
+        ax.set_xlabel("lookahead m (frames)")
+        ax.set_ylabel("test RMSE (deg)")
+        ax.set_title("Error against lookahead")
+        ax.legend(fontsize=6, ncol=3)
+        save("error_vs_lookahead.png", fig)
+
+    # trajectories of the leading models and IMM mode probabilities
+    m_show = str(min(results.statistics, key=int)) if results.statistics else None
+    tr = results.traces.get(m_show) if m_show else None
+    if tr is not None:
+        m = int(m_show)
+        leaders = [f"{r['model']}/{r['stream']}" for r in results.table(m)[:3]]
+        if "Persistence/vis" in tr["models"] and "Persistence/vis" not in leaders:
+            leaders.append("Persistence/vis")
+        modes = tr.get("modes", {})
+        mode_key = next((k for k in ("IMM/vis", "IMM/fk", "IMM/kin") if k in modes), next(iter(modes), None))
+        nrows = 2 if mode_key else 1
+        fig, axes = plt.subplots(nrows, 1, figsize=(8, 4.8 if nrows == 2 else 3.2), sharex=True,
+                                 gridspec_kw={"height_ratios": [3, 1][:nrows]})
+        axes = np.atleast_1d(axes)
+        t, psi = np.asarray(tr["t"]), np.asarray(tr["psi"])
+        axes[0].plot(t, np.degrees(psi), color="k", lw=1.6, label="ψ (reference)")
+        for key in leaders:
+            yhat = np.asarray(tr["models"][key])
+            # the prediction made at n is of psi[n + m]: plot it at t[n + m]
+            axes[0].plot(t[m:], np.degrees(yhat[: len(t) - m]), lw=0.9, label=f"{key} (m={m})")
+        axes[0].set_ylabel("ψ (deg)")
+        axes[0].set_title(f"Test session {tr['session']}: reference and predictions")
+        axes[0].legend(fontsize=7, loc="upper right")
+        if mode_key:
+            p = np.asarray(modes[mode_key])
+            axes[1].stackplot(t, p.T, labels=["hold", "move", "accelerate"][: p.shape[1]], alpha=0.8)
+            axes[1].set_ylim(0, 1)
+            axes[1].set_ylabel("P(mode)")
+            axes[1].set_title(f"{mode_key}: mode probabilities", fontsize=8)
+            axes[1].legend(fontsize=6, loc="upper right", ncol=3)
+        axes[-1].set_xlabel("t (s)")
+        save("trajectories.png", fig)
+
+    # mapping RMSE per joint
+    mp = results.sections.get("mapping")
+    if mp and mp.get("per_joint_rmse"):
+        fig, ax = plt.subplots(figsize=(8, 3.4))
+        names = list(mp["per_joint_rmse"])
+        width = 0.8 / max(1, len(names))
+        for i, name in enumerate(names):
+            v = np.asarray(mp["per_joint_rmse"][name])
+            ax.bar(np.arange(v.size) + i * width, v, width, label=f"{name} ({mp['rmse'][name]:.3f} rad)")
+        ax.axhspan(0.0873, 0.0933, color="grey", alpha=0.2, label="paper: 0.087–0.093 rad overall")
+        ax.set_xticks(np.arange(16) + 0.4 - width / 2, [f"{j}" for j in range(16)])
+        ax.set_xlabel("Allegro joint")
+        ax.set_ylabel("RMSE (rad)")
+        ax.set_title("Glove → Allegro mapping: held-out RMSE per joint")
+        ax.legend(fontsize=7)
+        save("mapping_rmse.png", fig)
+
+    pca = results.sections.get("pca")
+    if pca and pca.get("explained"):
+        ev = np.asarray(pca["explained"])
+        fig, ax = plt.subplots(figsize=(5.5, 3.2))
+        ks = np.arange(1, ev.size + 1)
+        ax.bar(ks, ev, color="tab:blue", alpha=0.7, label="per component")
+        ax.plot(ks, np.cumsum(ev), "o-", color="tab:red", ms=3, label="cumulative")
+        ax.axvline(pca["knee"], color="grey", ls=":", label=f"knee: {pca['knee']}")
+        ax.set_xlabel("principal component")
+        ax.set_ylabel("explained variance ratio")
+        ax.set_title("Glove readings: PCA")
+        ax.legend(fontsize=7)
+        save("glove_pca.png", fig)
+    return figs
+
+
+# -- tables ------------------------------------------------------------------------------------
+def _paper_table(results: Results) -> list[dict[str, str]]:
+    m = 1 if "1" in results.statistics else None
+    out = []
+    for key, paper in PAPER_TABLE2.items():
+        model, stream = PAPER_ROWS[key]
+        ours = next(
+            (r for r in results.rows if r["lookahead"] == m and r["object"] == "all" and r["model"] == model and r["stream"] == stream),
+            None,
+        )
+        out.append(
+            {
+                "label": paper["label"],
+                "ours_model": f"{model}/{stream}",
+                "paper_mse": _fmt(paper["mse"]),
+                "paper_mae": _fmt(paper["mae"]),
+                "ours_mse": _fmt(ours["mse_norm"]) if ours else "not run",
+                "ours_mae": _fmt(ours["mae_norm"]) if ours else "not run",
+            }
+        )
+    return out
+
+
+def _model_rows(results: Results, m: int, obj: str = "all") -> list[dict[str, str]]:
+    st = results.statistics.get(str(m), {})
+    inc = set(st.get("mcs", {}).get("included", []))
+    out = []
+    for r in results.table(m, obj):
+        key = f"{r['model']}/{r['stream']}"
+        out.append(
+            {
+                "model": key,
+                "family": r["family"],
+                "rmse_deg": _fmt(r["rmse_deg"], ".3f"),
+                "mse": _fmt(r["mse"]),
+                "ci": f"{_fmt(r['mse_lo'])}–{_fmt(r['mse_hi'])}",
+                "mae": _fmt(r["mae"]),
+                "mse_norm": _fmt(r["mse_norm"]),
+                "mae_norm": _fmt(r["mae_norm"]),
+                "skill": _fmt(r["skill"], ".3f"),
+                "coverage": _fmt(r["coverage95"], ".3f"),
+                "n": str(r["n"]),
+                "mcs": "✓" if key in inc else "",
+            }
+        )
+    return out
+
+
+def _timing_rows(results: Results) -> list[dict[str, str]]:
+    m = min((r["lookahead"] for r in results.rows), default=None)
+    out = []
+    for r in sorted((r for r in results.rows if r["lookahead"] == m and r["object"] == "all"), key=lambda r: r["step_us_p50"]):
+        out.append(
+            {
+                "model": f"{r['model']}/{r['stream']}",
+                "fit_s": _fmt(r["fit_s"], ".2f"),
+                "p50": _fmt(r["step_us_p50"], ".1f"),
+                "p99": _fmt(r["step_us_p99"], ".1f"),
+                "throughput": _fmt(r["series_per_s"], ".0f"),
+                "params": str(r["params"]),
+            }
+        )
+    return out
+
+
+def _markdown(ctx: dict[str, Any]) -> str:
+    L = [f"# teleop-intent report: {ctx['dataset']['name']}", ""]
+    L += [f"- {k}: {v}" for k, v in ctx["summary"]]
+    L += ["", "## Verdict", ""] + [f"- {s}" for s in ctx["verdict"]]
+    L += ["", "## Paper's Table 2 beside ours (test MSE / MAE on min-max normalised ψ, m = 1)", "",
+          "| | model here | paper MSE | ours MSE | paper MAE | ours MAE |", "|---|---|---|---|---|---|"]
+    L += [f"| {r['label']} | {r['ours_model']} | {r['paper_mse']} | {r['ours_mse']} | {r['paper_mae']} | {r['ours_mae']} |"
+          for r in ctx["paper"]]
+    for block in ctx["tables"]:
+        L += ["", f"## m = {block['m']} ({block['ms']:.0f} ms ahead), all objects", "",
+              "| model | RMSE (deg) | MSE (rad²) | 95 % CI | MAE (rad) | MSE norm | MAE norm | skill | cover95 | n | in MCS |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+        L += [f"| {r['model']} | {r['rmse_deg']} | {r['mse']} | {r['ci']} | {r['mae']} | {r['mse_norm']} | {r['mae_norm']}"
+              f" | {r['skill']} | {r['coverage']} | {r['n']} | {r['mcs']} |" for r in block["rows"]]
+    L += ["", "## Timing (per step through `step`, batch 1, one thread)", "",
+          "| model | fit (s) | p50 (µs) | p99 (µs) | frames/s (series) | params |", "|---|---|---|---|---|---|"]
+    L += [f"| {r['model']} | {r['fit_s']} | {r['p50']} | {r['p99']} | {r['throughput']} | {r['params']} |" for r in ctx["timing"]]
+    L += ["", "## Delay analysis", ""]
+    for e in ctx["delay"]["entries"]:
+        top = e["models"][:3]
+        L.append(f"- {e['delay_ms']:.1f} ms → m = {e['lookahead']}: " + "; ".join(
+            f"{x['model']}/{x['stream']} RMSE {x['rmse_deg']:.2f}° for {x['compute_ms']:.3f} ms of compute" for x in top))
+    if ctx["skipped"]:
+        L += ["", "## Skipped", ""] + [f"- {s['model']} ({s['stream']}): {s['reason']}" for s in ctx["skipped"]]
+    L += ["", "## Figures", ""] + [f"![{n}](figures/{n})" for n in ctx["figure_names"]]
+    return "\n".join(L) + "\n"
+
+
+def _context(results: Results, figs: dict[str, bytes]) -> dict[str, Any]:
+    ds = results.dataset
+    fps = ds["fps"]
+    summary = [
+        ("dataset", f"{ds['name']} — {ds['task_sessions']} task sessions of {ds['sessions']}, objects {', '.join(ds['objects'])}, {fps:g} fps"),
+        ("split", f"{ds['split']} (0.8 / 0.1 / 0.1), gap {ds['gap']} frames; frames per part {ds['frames']}"),
+        ("test data", ds["test_dataset"] or "the test part of the same dataset"),
+        ("scoring window W", f"{results.window} frames (every model scored on the same samples)"),
+        ("preset / seed", f"{results.config['preset']} / {results.config['seed']}"),
+        ("lookaheads", ", ".join(str(m) for m in results.config["lookaheads_run"])),
+        ("streams", ", ".join(results.streams["used"])),
+        ("ψ range (train)", f"{math.degrees(ds['psi_train_range']):.1f}° (the min-max scale of the normalised scores)"),
+        ("machine", f"{results.machine.get('cpu')} ({results.machine.get('cores')} cores), Python {results.machine.get('python')}"),
+        ("wall time", f"{results.wall_s:.1f} s"),
+    ]
+    tables = [
+        {"m": int(m), "ms": int(m) / fps * 1000, "rows": _model_rows(results, int(m))}
+        for m in sorted(results.statistics, key=int)
+    ]
+    objects = [o for o in ds["objects"] if any(r["object"] == o for r in results.rows)]
+    m0 = min((int(m) for m in results.statistics), default=1)
+    per_object = [{"object": o, "rows": _model_rows(results, m0, o)} for o in objects]
+    stream_acc = [
+        {"stream": k, "rmse_deg": _fmt(v["rmse_deg"], ".2f"), "missing": _fmt(100 * v["missing_fraction"], ".1f")}
+        for k, v in results.streams.get("accuracy", {}).items()
+    ]
+    return {
+        "dataset": ds,
+        "summary": summary,
+        "verdict": verdict(results),
+        "paper": _paper_table(results),
+        "tables": tables,
+        "per_object": per_object,
+        "per_object_m": m0,
+        "timing": _timing_rows(results),
+        "delay": results.delay,
+        "skipped": results.skipped,
+        "stream_acc": stream_acc,
+        "sections": results.sections,
+        "figures": {n: base64.b64encode(b).decode("ascii") for n, b in figs.items()},
+        "figure_names": list(figs),
+        "machine": results.machine,
+    }
+
+
+def write_report(results: Results, out: str | Path, *, force: bool = False) -> Path:
+    """Write the report folder ``out``; return its path.
+
+    Raises
+    ------
+    FileExistsError
+        If ``out`` exists and is not empty, unless ``force``.
+    """
+    import jinja2
+
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
+        raise FileExistsError(f"{out} exists and is not empty; pass --force to replace it")
+    figs = _figures(results)
+    ctx = _context(results, figs)
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader("evaluation", "templates"),
+        autoescape=jinja2.select_autoescape(["html", "j2"], default=True),
+        undefined=jinja2.StrictUndefined,
+    )
+    html = env.get_template("report.html.j2").render(**ctx)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        (tmp / "figures").mkdir()
+        for name, data in figs.items():
+            (tmp / "figures" / name).write_bytes(data)
+        (tmp / "index.html").write_text(html, encoding="utf-8")
+        (tmp / "report.md").write_text(_markdown(ctx), encoding="utf-8")
+        (tmp / "results.json").write_text(
+            json.dumps(jsonable(results.to_dict()), indent=1, allow_nan=False) + "\n", encoding="utf-8"
+        )
+        with open(tmp / "results.csv", "w", newline="", encoding="utf-8") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(ROW_FIELDS))
+            w.writeheader()
+            for r in results.rows:
+                w.writerow({k: ("" if (isinstance(r[k], float) and not math.isfinite(r[k])) else r[k]) for k in ROW_FIELDS})
+        if out.exists():
+            old = out.with_name(f".{out.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            out.rename(old)
+            tmp.rename(out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
