@@ -1,8 +1,31 @@
 """Predictors of the object angle ψ: the one interface, and the classical filters behind it.
 
 >>> from estimators import Series, Predictor
+>>> from estimators import Persistence, KalmanPredictor, IMMPredictor, MotionModel
 """
 
+from estimators._common import FilterTrace
+from estimators._models import Backend, MotionModel
+from estimators.fusion import IMMFusion, KalmanFusion
+from estimators.imm import IMMConfig, IMMPredictor
 from estimators.interface import BasePredictor, NotFittedError, Predictor, Series, Stream
+from estimators.kalman import KalmanConfig, KalmanPredictor
+from estimators.persistence import Persistence
 
-__all__ = ["BasePredictor", "NotFittedError", "Predictor", "Series", "Stream"]
+__all__ = [
+    "Backend",
+    "BasePredictor",
+    "FilterTrace",
+    "IMMConfig",
+    "IMMFusion",
+    "IMMPredictor",
+    "KalmanConfig",
+    "KalmanFusion",
+    "KalmanPredictor",
+    "MotionModel",
+    "NotFittedError",
+    "Persistence",
+    "Predictor",
+    "Series",
+    "Stream",
+]

@@ -1,0 +1,300 @@
+"""Benchmark of the predictors of ψ: per-step latency, series throughput, fit time, and the fast
+backend against the filterpy reference (speed ratio and largest difference), in one process.
+
+    python benchmarks/bench_estimators.py            # the full run (about a minute)
+    python benchmarks/bench_estimators.py --quick    # a first look (a few seconds)
+    python benchmarks/bench_estimators.py --json out.json
+
+Per-step latency is what a control loop pays: one stream (two for fusion), batch 1, one
+``step(z)`` per frame after ``reset()``, timed call by call with ``time.perf_counter_ns`` on a
+move-and-hold session with missing frames; p50 and p99 over the calls. Throughput is
+``predict_series`` on one session. The data are synthetic (this script needs nothing else).
+
+To add a model (e.g. a torch encoder), append an ``Entry`` to ``ENTRIES`` (or to the list given
+to ``run``) with a factory ``(lookahead) -> predictor``; ``reference`` names the entry whose
+outputs and speed it is compared with, if any.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+
+from estimators import (  # noqa: E402
+    Backend,
+    IMMFusion,
+    IMMPredictor,
+    KalmanFusion,
+    KalmanPredictor,
+    MotionModel,
+    Persistence,
+    Series,
+)
+
+DT = 1.0 / 30.0  # s, a 30 fps camera
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One predictor to time: a display name, a factory of it for lookahead m, and how it is fed.
+
+    ``reference``: the name of the entry whose outputs and per-step time this one is compared
+    with (the filterpy backend of the same estimator), or None.
+    """
+
+    name: str
+    backend: str
+    factory: Callable[[int], object]
+    n_streams: int = 1
+    reference: str | None = None
+
+
+def _filters() -> list[Entry]:
+    out = [Entry("Persistence", "-", lambda m: Persistence(lookahead=m))]
+    specs: list[tuple[str, Callable[[int, Backend], object], int]] = [
+        ("KalmanCV", lambda m, b: KalmanPredictor(MotionModel.CV, lookahead=m, backend=b), 1),
+        ("KalmanCA", lambda m, b: KalmanPredictor(MotionModel.CA, lookahead=m, backend=b), 1),
+        ("IMM", lambda m, b: IMMPredictor(lookahead=m, backend=b), 1),
+        ("KalmanFusionCV", lambda m, b: KalmanFusion(MotionModel.CV, lookahead=m, backend=b), 2),
+        ("IMMFusion", lambda m, b: IMMFusion(lookahead=m, backend=b), 2),
+    ]
+    for name, make, k in specs:
+        out.append(Entry(name, "filterpy", lambda m, make=make: make(m, Backend.FILTERPY), k))
+        out.append(
+            Entry(name, "fast", lambda m, make=make: make(m, Backend.FAST), k, reference=name)
+        )
+    return out
+
+
+#: Everything the benchmark times, in table order. Learned models are appended here.
+ENTRIES: list[Entry] = _filters()
+
+
+# -- data -----------------------------------------------------------------------------------------
+def move_and_hold(n: int, seed: int, p_missing: float = 0.05) -> Series:
+    """A session of holds and minimum-jerk turns seen by two streams (vis σ 0.01, kin σ 0.02)."""
+    rng = np.random.default_rng(seed)
+    psi = np.empty(n)
+    i, cur, moving = 0, 0.0, False
+    while i < n:
+        length = int(rng.integers(30, 70))
+        j = min(n, i + length)
+        if moving:
+            target = float(np.clip(cur + rng.choice([-1, 1]) * rng.uniform(0.4, 0.9), -1.4, 1.4))
+            u = np.arange(1, length + 1) / length
+            psi[i:j] = (cur + (target - cur) * (10 * u**3 - 15 * u**4 + 6 * u**5))[: j - i]
+            cur = target
+        else:
+            psi[i:j] = cur
+        i, moving = j, not moving
+    z = psi[:, None] + rng.normal(0.0, 1.0, (n, 2)) * np.array([0.01, 0.02])
+    z[rng.random((n, 2)) < p_missing] = np.nan
+    return Series(t=np.arange(n) * DT, z=z, streams=("vis", "kin"), psi=psi, name=f"s{seed}")
+
+
+def for_streams(s: Series, k: int) -> Series:
+    return s.select("vis", "kin") if k == 2 else s.select("vis")
+
+
+# -- timing ---------------------------------------------------------------------------------------
+@dataclass
+class Row:
+    name: str
+    backend: str
+    step_us_p50: float
+    step_us_p99: float
+    series_frames_per_s: float
+    fit_s: float
+    speedup_p50: float | None = None
+    max_abs_diff: float | None = None
+
+
+def time_steps(
+    preds: Sequence[object], z: np.ndarray, warmup: int = 50, block: int = 100
+) -> list[np.ndarray]:
+    """Per-call latency of each predictor's ``step`` (µs) over the rows of z.
+
+    Each predictor runs the whole series from a reset (after a warm-up), but in alternating
+    blocks of ``block`` frames: a filterpy backend and its fast twin see the same load of a shared
+    machine, and each block runs with its own code warm in the caches, as in a control loop that
+    runs one predictor.
+    """
+    steps = [p.step for p in preds]  # type: ignore[attr-defined]
+    for p, step in zip(preds, steps):
+        p.reset()  # type: ignore[attr-defined]
+        for v in z[:warmup]:
+            step(v)
+        p.reset()  # type: ignore[attr-defined]
+    clock = time.perf_counter_ns
+    out = np.empty((len(preds), len(z)))
+    for start in range(0, len(z), block):
+        for k, step in enumerate(steps):
+            row = out[k]
+            for i in range(start, min(start + block, len(z))):
+                v = z[i]
+                t0 = clock()
+                step(v)
+                row[i] = clock() - t0
+    return list(out / 1e3)
+
+
+def time_series(pred: object, s: Series, repeats: int) -> float:
+    """``predict_series`` throughput in frames per second (best of ``repeats``)."""
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        pred.predict_series(s)  # type: ignore[attr-defined]
+        best = min(best, time.perf_counter() - t0)
+    return len(s) / best
+
+
+def outputs(pred: object, s: Series) -> list[np.ndarray]:
+    """Every output a filter gives per frame (forecast, variance, mode probabilities)."""
+    trace = getattr(pred, "trace", None)
+    if trace is None:
+        return [pred.predict_series(s)]  # type: ignore[attr-defined]
+    tr = trace(s)
+    out = [tr.forecast, tr.forecast_variance]
+    if tr.mode_probabilities is not None:
+        out.append(tr.mode_probabilities)
+    return out
+
+
+def max_difference(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> float:
+    """max |a − b| over all outputs, relative to 1 + |b| (variances reach 10^2 at a start)."""
+    worst = 0.0
+    for x, y in zip(a, b):
+        d = np.abs(x - y) / (1.0 + np.abs(y))
+        worst = max(worst, float(np.nanmax(d)) if np.isfinite(d).any() else 0.0)
+    return worst
+
+
+def machine() -> dict[str, str]:
+    """CPU name (from /proc/cpuinfo), cores and the Python, numpy, scipy, filterpy versions."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import filterpy
+    import scipy
+
+    return {
+        "cpu": cpu,
+        "cores": str(os.cpu_count()),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "filterpy": filterpy.__version__,
+        "load_average_1min": f"{os.getloadavg()[0]:.2f}" if hasattr(os, "getloadavg") else "?",
+    }
+
+
+def run(
+    entries: Sequence[Entry], lookahead: int, n_steps: int, n_train: int, train_frames: int,
+    repeats: int,
+) -> list[Row]:  # fmt: skip
+    """Fit and time every entry; compare each with its reference."""
+    train = [move_and_hold(train_frames, seed) for seed in range(n_train)]
+    test = move_and_hold(n_steps, 1000)
+    fitted: dict[int, object] = {}
+    fit_s: dict[int, float] = {}
+    for i, e in enumerate(entries):
+        pred = e.factory(lookahead)
+        t0 = time.perf_counter()
+        pred.fit([for_streams(s, e.n_streams) for s in train])  # type: ignore[attr-defined]
+        fit_s[i] = time.perf_counter() - t0
+        fitted[i] = pred
+    index = {e.name: i for i, e in enumerate(entries) if e.reference is None}
+    # each entry timed together with the entries that name it as their reference
+    groups: dict[int, list[int]] = {}
+    for i, e in enumerate(entries):
+        j = index.get(e.reference, i) if e.reference is not None else i
+        groups.setdefault(j, []).append(i)
+    latency: dict[int, np.ndarray] = {}
+    for members in groups.values():
+        e = entries[members[0]]
+        s = for_streams(test, e.n_streams)
+        z = s.z if e.n_streams == 2 else s.z[:, 0]
+        for i, lat in zip(members, time_steps([fitted[i] for i in members], z)):
+            latency[i] = lat
+    rows: list[Row] = []
+    outs: dict[int, list[np.ndarray]] = {}
+    for i, e in enumerate(entries):
+        s = for_streams(test, e.n_streams)
+        lat = latency[i]
+        row = Row(
+            e.name, e.backend,
+            float(np.percentile(lat, 50)), float(np.percentile(lat, 99)),
+            time_series(fitted[i], s, repeats), fit_s[i],
+        )  # fmt: skip
+        outs[i] = outputs(fitted[i], s)
+        j = index.get(e.reference) if e.reference is not None else None
+        if j is not None:
+            row.speedup_p50 = float(np.percentile(latency[j], 50)) / row.step_us_p50
+            row.max_abs_diff = max_difference(outs[i], outs[j])
+        rows.append(row)
+    return rows
+
+
+def table(rows: Sequence[Row], info: dict[str, str], args: argparse.Namespace) -> str:
+    head = (
+        f"{'estimator':16s} {'backend':9s} {'step p50 µs':>12s} {'step p99 µs':>12s}"
+        f" {'series frames/s':>16s} {'fit s':>7s} {'fast/filterpy':>14s} {'max |Δ| rel':>12s}"
+    )
+    lines = [
+        f"machine: {info['cpu']} ({info['cores']} cores, load {info['load_average_1min']});"
+        f" Python {info['python']}, numpy {info['numpy']}, scipy {info['scipy']},"
+        f" filterpy {info['filterpy']}",
+        f"lookahead m = {args.lookahead}; {args.steps} timed steps per estimator; fit on"
+        f" {args.train} sessions x {args.train_frames} frames",
+        head,
+        "-" * len(head),
+    ]
+    for r in rows:
+        speed = f"{r.speedup_p50:13.1f}x" if r.speedup_p50 is not None else f"{'':14s}"
+        diff = f"{r.max_abs_diff:12.1e}" if r.max_abs_diff is not None else f"{'':12s}"
+        lines.append(
+            f"{r.name:16s} {r.backend:9s} {r.step_us_p50:12.1f} {r.step_us_p99:12.1f}"
+            f" {r.series_frames_per_s:16,.0f} {r.fit_s:7.2f} {speed} {diff}"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="few steps, small training set")
+    parser.add_argument("--lookahead", type=int, default=3, help="m, frames (default 3)")
+    parser.add_argument("--steps", type=int, default=None, help="timed steps per estimator")
+    parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    args = parser.parse_args(argv)
+    args.steps = args.steps or (300 if args.quick else 3000)
+    args.train, args.train_frames = (3, 600) if args.quick else (10, 1500)
+    rows = run(ENTRIES, args.lookahead, args.steps, args.train, args.train_frames,
+               repeats=1 if args.quick else 3)  # fmt: skip
+    info = machine()
+    print(table(rows, info, args))
+    if args.json is not None:
+        args.json.write_text(
+            json.dumps({"machine": info, "rows": [asdict(r) for r in rows]}, indent=2)
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,606 @@
+"""The fast exact path: the Kalman and IMM recursions of ``kalman``/``imm`` on plain Python floats.
+
+The same mathematics as ``filterpy.kalman.KalmanFilter`` and ``IMMEstimator`` (the reference,
+``Backend.FILTERPY``), written for what this project filters: the shared state
+``x = [ψ, ψ̇, ψ̈]`` (``_models``), an upper-triangular F with ``F[0, 0] = 1``, and scalar
+measurements of ψ (``H = [1, 0, 0]`` for every stream). In CPython a small numpy call costs about
+a microsecond, more than the arithmetic of a whole 3-state step, so the state is a tuple of nine
+floats and every matrix product is written out on its non-zero entries:
+
+    s = (x0, x1, x2, p00, p01, p02, p11, p12, p22)     # x and the upper triangle of P
+
+Several streams (fusion) are applied as sequential scalar updates. For a diagonal R this is
+exact: the state, the covariance, the normalised innovation squared and the log-likelihood equal
+those of the joint update (the joint Gaussian factorises as p(z1) p(z2 | z1)); the 1-D innovation
+has a closed-form inverse 1/S. The covariance update is Joseph's form, as filterpy's.
+
+Nothing here checks its inputs: ``kalman`` and ``imm`` do, once, at construction.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["FastIMM", "FastKalman", "pack_f", "pack_q", "pack_state", "unpack_state"]
+
+#: log(2π), for the Gaussian log-likelihood of an innovation.
+LOG_2PI = math.log(2.0 * math.pi)
+#: The smallest likelihood a mode may have (filterpy's floor, so that a mode never dies).
+LIKELIHOOD_FLOOR = sys.float_info.min
+_NAN = float("nan")
+
+State = tuple[float, float, float, float, float, float, float, float, float]
+FRow = tuple[float, float, float, float, float]  # (f01, f02, f11, f12, f22)
+QRow = tuple[float, float, float, float, float, float]  # (q00, q01, q02, q11, q12, q22)
+
+
+# -- packing ------------------------------------------------------------------------------------
+def pack_f(F: NDArray[np.float64]) -> FRow:
+    """The free entries (f01, f02, f11, f12, f22) of an upper-triangular F with F[0, 0] = 1."""
+    if F[0, 0] != 1.0 or F[1, 0] != 0.0 or F[2, 0] != 0.0 or F[2, 1] != 0.0:
+        raise ValueError(f"the fast path needs an upper-triangular F with F[0, 0] = 1, got {F}")
+    return (float(F[0, 1]), float(F[0, 2]), float(F[1, 1]), float(F[1, 2]), float(F[2, 2]))
+
+
+def pack_q(Q: NDArray[np.float64]) -> QRow:
+    """The upper triangle (q00, q01, q02, q11, q12, q22) of a symmetric 3 × 3 Q."""
+    return (
+        float(Q[0, 0]), float(Q[0, 1]), float(Q[0, 2]),
+        float(Q[1, 1]), float(Q[1, 2]), float(Q[2, 2]),
+    )  # fmt: skip
+
+
+def pack_state(x: NDArray[np.float64], P: NDArray[np.float64]) -> State:
+    """(x, P) with x of shape (3,) and P of shape (3, 3) as the nine-float state tuple."""
+    x = np.asarray(x, dtype=np.float64).reshape(3)
+    return (
+        float(x[0]), float(x[1]), float(x[2]),
+        float(P[0, 0]), float(P[0, 1]), float(P[0, 2]),
+        float(P[1, 1]), float(P[1, 2]), float(P[2, 2]),
+    )  # fmt: skip
+
+
+def unpack_state(s: Sequence[float]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The state tuple as x, shape (3,), and the symmetric P, shape (3, 3)."""
+    x0, x1, x2, p00, p01, p02, p11, p12, p22 = s
+    x = np.array([x0, x1, x2])
+    P = np.array([[p00, p01, p02], [p01, p11, p12], [p02, p12, p22]])
+    return x, P
+
+
+# -- the two steps of a Kalman filter -------------------------------------------------------------
+def predict(s: State, f: FRow, q: QRow) -> State:
+    """One prediction: x ← F x, P ← F P F' + Q (F upper triangular, F[0, 0] = 1)."""
+    x0, x1, x2, p00, p01, p02, p11, p12, p22 = s
+    f01, f02, f11, f12, f22 = f
+    # x = Fx
+    y0 = x0 + f01 * x1 + f02 * x2
+    y1 = f11 * x1 + f12 * x2
+    y2 = f22 * x2
+    # A = FP (rows 0 and 1 in full; row 2 only where needed)
+    a00 = p00 + f01 * p01 + f02 * p02
+    a01 = p01 + f01 * p11 + f02 * p12
+    a02 = p02 + f01 * p12 + f02 * p22
+    a11 = f11 * p11 + f12 * p12
+    a12 = f11 * p12 + f12 * p22
+    # P = AF' + Q, upper triangle: (AF')_ab = Σ_c A_ac F_bc
+    return (
+        y0,
+        y1,
+        y2,
+        a00 + f01 * a01 + f02 * a02 + q[0],
+        f11 * a01 + f12 * a02 + q[1],
+        f22 * a02 + q[2],
+        f11 * a11 + f12 * a12 + q[3],
+        f22 * a12 + q[4],
+        f22 * (f22 * p22) + q[5],
+    )
+
+
+def update(s: State, z: float, r: float) -> tuple[State, float, float]:
+    """One scalar measurement z of ψ with noise variance r (H = [1, 0, 0]).
+
+    Returns
+    -------
+    s : State
+        The posterior.
+    y : float
+        The innovation z − ψ̂ (rad).
+    S : float
+        Its variance (rad²).
+    """
+    x0, x1, x2, p00, p01, p02, p11, p12, p22 = s
+    # y = z - Hx
+    y = z - x0
+    # S = HPH' + R
+    S = p00 + r
+    # K = PH' S^-1 (a 1-D innovation: S^-1 is 1/S, no matrix inverse)
+    si = 1.0 / S
+    k0 = p00 * si
+    k1 = p01 * si
+    k2 = p02 * si
+    # P = (I-KH)P(I-KH)' + KRK' (Joseph's form, as filterpy: it stays symmetric positive
+    # semi-definite under rounding, where P - KHP may not). B = (I-KH)P, B_ab = P_ab - K_a P_0b,
+    # then P_ab = B_ab - B_a0 K_b + r K_a K_b.
+    b00 = p00 - k0 * p00
+    b10 = p01 - k1 * p00
+    b20 = p02 - k2 * p00
+    return (
+        (
+            # x = x + Ky
+            x0 + k0 * y,
+            x1 + k1 * y,
+            x2 + k2 * y,
+            b00 - b00 * k0 + r * k0 * k0,
+            (p01 - k0 * p01) - b00 * k1 + r * k0 * k1,
+            (p02 - k0 * p02) - b00 * k2 + r * k0 * k2,
+            (p11 - k1 * p01) - b10 * k1 + r * k1 * k1,
+            (p12 - k1 * p02) - b10 * k2 + r * k1 * k2,
+            (p22 - k2 * p02) - b20 * k2 + r * k2 * k2,
+        ),
+        y,
+        S,
+    )
+
+
+def _psi_forecast(s: State, a: tuple[float, float, float], qm: float) -> tuple[float, float]:
+    """ψ̂ = a·x and its variance a P a' + q_m (a: first row of F^m)."""
+    x0, x1, x2, p00, p01, p02, p11, p12, p22 = s
+    a0, a1, a2 = a
+    mean = a0 * x0 + a1 * x1 + a2 * x2
+    var = (
+        a0 * (a0 * p00 + 2.0 * (a1 * p01 + a2 * p02))
+        + a1 * (a1 * p11 + 2.0 * a2 * p12)
+        + a2 * a2 * p22
+        + qm
+    )
+    return mean, var
+
+
+# -- Kalman filter --------------------------------------------------------------------------------
+class FastKalman:
+    """A Kalman filter over [ψ, ψ̇, ψ̈] with k scalar streams, and its m-step forecast.
+
+    Parameters
+    ----------
+    f : FRow
+        Free entries of F (``pack_f``).
+    q : QRow
+        Upper triangle of Q (``pack_q``).
+    r : sequence of float, length k
+        Measurement-noise variance of each stream (rad²).
+    s0 : State
+        The prior at frame −1 (``reset`` returns to it).
+    a : tuple of 3 floats
+        First row of F^m (``_models.forecast_row``).
+    qm : float
+        Process-noise variance added to ψ over the m steps.
+
+    Attributes
+    ----------
+    s : State
+        The posterior after the last step (the prior ``s0`` after ``reset``).
+    forecast, forecast_variance : float
+        ψ̂[n + m] (rad) and its variance (rad²) after the last step.
+    nis : float
+        Normalised innovation squared y' S^-1 y of the last step (NaN if nothing was observed).
+    log_likelihood : float
+        log N(y; 0, S) of the last step's measurements (NaN if nothing was observed).
+    """
+
+    __slots__ = (
+        "a", "f", "forecast", "forecast_variance", "log_likelihood", "nis", "q", "qm", "r",
+        "rs", "s", "s0",
+    )  # fmt: skip
+
+    def __init__(
+        self,
+        f: FRow,
+        q: QRow,
+        r: Sequence[float],
+        s0: State,
+        a: tuple[float, float, float],
+        qm: float,
+    ) -> None:
+        self.f = f
+        self.q = q
+        self.r = tuple(float(v) for v in r)
+        self.rs = self.r[0]  # the one stream's R, for the single-stream fast branch
+        self.s0 = s0
+        self.a = a
+        self.qm = qm
+        self.reset()
+
+    def reset(self) -> None:
+        """Return to the prior ``s0``; forget the outputs."""
+        self.s = self.s0
+        self.forecast, self.forecast_variance = _psi_forecast(self.s0, self.a, self.qm)
+        self.nis = _NAN
+        self.log_likelihood = _NAN
+
+    def step1(self, z: float) -> float:
+        """Predict, update with the one stream's z (NaN = predict only); return ψ̂[n + m]."""
+        s = predict(self.s, self.f, self.q)
+        if z == z:  # finite (inf is refused upstream by the dataset format)
+            s, y, S = update(s, z, self.rs)
+            nis = y * y / S
+            self.nis = nis
+            self.log_likelihood = -0.5 * (LOG_2PI + math.log(S) + nis)
+        else:
+            self.nis = _NAN
+            self.log_likelihood = _NAN
+        self.s = s
+        mean, self.forecast_variance = _psi_forecast(s, self.a, self.qm)
+        self.forecast = mean
+        return mean
+
+    def step(self, zs: Sequence[float]) -> float:
+        """Predict, update with each finite stream in turn; return ψ̂[n + m].
+
+        ``zs`` holds one value per stream (NaN = that stream is missing at this frame).
+        """
+        s = predict(self.s, self.f, self.q)
+        nis = 0.0
+        ll = 0.0
+        seen = False
+        for z, r in zip(zs, self.r):
+            if z == z:
+                s, y, S = update(s, z, r)
+                e = y * y / S
+                nis += e
+                ll -= 0.5 * (LOG_2PI + math.log(S) + e)
+                seen = True
+        self.s = s
+        self.nis = nis if seen else _NAN
+        self.log_likelihood = ll if seen else _NAN
+        mean, self.forecast_variance = _psi_forecast(s, self.a, self.qm)
+        self.forecast = mean
+        return mean
+
+    def negative_log_likelihood(self, zs: NDArray[np.float64]) -> float:
+        """−Σ log N(y; 0, S) over a whole series from the prior; the state is left at its end.
+
+        ``zs`` has shape (N, k) (NaN = missing). The objective of the maximum-likelihood fit.
+        """
+        f, q, r = self.f, self.q, self.r
+        s = self.s0
+        total = 0.0
+        for row in zs.tolist():
+            s = predict(s, f, q)
+            for z, rk in zip(row, r):
+                if z == z:
+                    s, y, S = update(s, z, rk)
+                    total += 0.5 * (LOG_2PI + math.log(S) + y * y / S)
+        self.s = s
+        return total
+
+
+# -- interacting multiple model -------------------------------------------------------------------
+class FastIMM:
+    """An IMM over r modes sharing the state [ψ, ψ̇, ψ̈], with k scalar streams.
+
+    One step is filterpy's ``IMMEstimator.predict`` then ``update``: mix the mode posteriors
+    with ω_ij = M_ij μ_i / c̄_j (c̄ = μ M, the predicted mode probabilities), predict each mode
+    from its mixed initial condition, update it, and set μ_j ∝ c̄_j L_j. With no finite stream
+    the step only predicts and μ = c̄.
+
+    Parameters
+    ----------
+    fs, qs : sequence of FRow, QRow, length r
+        Each mode's F and Q (``pack_f``, ``pack_q``).
+    M : ndarray, shape (r, r)
+        Mode transition matrix, ``M[i, j]`` = P(mode i → mode j), rows sum to 1, all > 0.
+    Mm : ndarray, shape (r, r)
+        M^m.
+    r : sequence of float, length k
+        Measurement-noise variance of each stream (rad²).
+    s0 : State
+        The prior of every mode at frame −1.
+    mu0 : sequence of float, length r
+        Mode probabilities at frame −1 (sum to 1).
+    a : sequence of 3-tuples, length r
+        Each mode's first row of F^m.
+    qm : sequence of float, length r
+        Each mode's process-noise variance on ψ over the m steps.
+    dims : sequence of int, length r, optional
+        The size d of the leading block of [ψ, ψ̇, ψ̈] each mode's F and Q live in
+        (``MotionModel.dim``: HOLD 1, CV 2, CA 3; F and Q must be 0 outside it, checked).
+        Default 3 for every mode.
+
+    Attributes
+    ----------
+    states : list of State, length r
+        The mode-conditioned posteriors after the last step.
+    mu : list of float, length r
+        The mode probabilities after the last step.
+    forecast : float
+        ψ̂[n + m] after the last step (the variance is computed on demand:
+        ``forecast_variance()``).
+    log_likelihood : float
+        log Σ_j c̄_j N(y_j; 0, S_j) of the last step's measurements (NaN if none).
+    """
+
+    __slots__ = (
+        "M", "Mm", "a", "dims", "forecast", "fs", "log_likelihood", "mu", "mu0", "n", "qm", "qs",
+        "r", "s0", "states",
+    )  # fmt: skip
+
+    def __init__(
+        self,
+        fs: Sequence[FRow],
+        qs: Sequence[QRow],
+        M: NDArray[np.float64],
+        Mm: NDArray[np.float64],
+        r: Sequence[float],
+        s0: State,
+        mu0: Sequence[float],
+        a: Sequence[tuple[float, float, float]],
+        qm: Sequence[float],
+        dims: Sequence[int] | None = None,
+    ) -> None:
+        self.n = len(fs)
+        self.dims = tuple(dims) if dims is not None else (3,) * len(fs)
+        for d, f, q in zip(self.dims, fs, qs):
+            # F and Q must live in their leading d x d block (see _filter)
+            f_out = {1: f, 2: (f[1], f[3], f[4]), 3: ()}[d]
+            q_out = {1: q[1:], 2: (q[2], q[4], q[5]), 3: ()}[d]
+            if any(v != 0.0 for v in (*f_out, *q_out)):
+                raise ValueError(f"a mode of dimension {d} needs F and Q zero outside {d} x {d}")
+        self.fs = tuple(fs)
+        self.qs = tuple(qs)
+        self.M = tuple(tuple(float(v) for v in row) for row in np.asarray(M))
+        self.Mm = tuple(tuple(float(v) for v in row) for row in np.asarray(Mm))
+        self.r = tuple(float(v) for v in r)
+        self.s0 = s0
+        total = float(sum(mu0))
+        self.mu0 = [float(v) / total for v in mu0]
+        self.a = tuple(tuple(float(v) for v in aj) for aj in a)
+        self.qm = tuple(float(v) for v in qm)
+        self.reset()
+
+    def reset(self) -> None:
+        """Every mode back to the prior ``s0``, μ back to ``mu0``; forget the outputs."""
+        self.states = [self.s0] * self.n
+        self.mu = list(self.mu0)
+        self.log_likelihood = _NAN
+        self.forecast = self._forecast_mean()
+
+    def _filter(self, zs: Sequence[float]) -> float:
+        """One IMM cycle on the measurements ``zs`` (NaN = missing); returns the log-likelihood."""
+        n = self.n
+        rng = range(n)
+        mu = self.mu
+        M = self.M
+        states = self.states
+        dims = self.dims
+        # the finite measurements of this frame, with their R
+        obs = [(z, r) for z, r in zip(zs, self.r) if z == z]
+        # c̄_j = Σ_i μ_i M_ij: mode probabilities predicted one frame on
+        # (explicit loops: in CPython 3.11 a comprehension costs more than the arithmetic)
+        cbar = [0.0] * n
+        for i in rng:
+            mi = mu[i]
+            Mi = M[i]
+            for j in rng:
+                cbar[j] += mi * Mi[j]
+        new = []
+        lls = []
+        w = [0.0] * n
+        for j in rng:
+            cj = cbar[j]
+            # ω_ij = M_ij μ_i / c̄_j: probability that the mode was i, given it is j now
+            for i in rng:
+                w[i] = M[i][j] * mu[i] / cj
+            # x0_j = Σ_i ω_ij x_i;  P0_j = Σ_i ω_ij (P_i + (x_i - x0_j)(x_i - x0_j)').
+            # A mode whose F and Q live in their leading d × d block (d = dims[j]; HOLD: 1,
+            # CV: 2) reads only that block of its mixed condition and keeps the rest at exactly
+            # 0, so only that block is formed, predicted and updated: the arithmetic filterpy
+            # does on the full matrices, less its products with exact zeros.
+            ll = 0.0
+            d = dims[j]
+            if d == 1:
+                m0 = c00 = 0.0
+                for i in rng:
+                    m0 += states[i][0] * w[i]
+                for i in rng:
+                    si = states[i]
+                    d0 = si[0] - m0
+                    c00 += w[i] * (d0 * d0 + si[3])
+                # predict: ψ ← ψ; P00 ← P00 + q00
+                p00 = c00 + self.qs[j][0]
+                for z, r in obs:
+                    # the scalar update of ``update`` on the one live entry
+                    y = z - m0
+                    S = p00 + r
+                    k0 = p00 * (1.0 / S)
+                    m0 = m0 + k0 * y
+                    b00 = p00 - k0 * p00
+                    p00 = b00 - b00 * k0 + r * k0 * k0
+                    ll -= 0.5 * (LOG_2PI + math.log(S) + y * y / S)
+                new.append((m0, 0.0, 0.0, p00, 0.0, 0.0, 0.0, 0.0, 0.0))
+            elif d == 2:
+                m0 = m1 = c00 = c01 = c11 = 0.0
+                for i in rng:
+                    wi = w[i]
+                    si = states[i]
+                    m0 += si[0] * wi
+                    m1 += si[1] * wi
+                for i in rng:
+                    wi = w[i]
+                    x0, x1, _, p00, p01, _, p11, _, _ = states[i]
+                    d0 = x0 - m0
+                    d1 = x1 - m1
+                    c00 += wi * (d0 * d0 + p00)
+                    c01 += wi * (d0 * d1 + p01)
+                    c11 += wi * (d1 * d1 + p11)
+                # predict on the 2 x 2 block (``predict`` with f02 = f12 = f22 = 0)
+                f01, _, f11, _, _ = self.fs[j]
+                q00, q01, _, q11, _, _ = self.qs[j]
+                x0 = m0 + f01 * m1
+                x1 = f11 * m1
+                a01 = c01 + f01 * c11
+                p00 = (c00 + f01 * c01) + f01 * a01 + q00
+                p01 = f11 * a01 + q01
+                p11 = f11 * (f11 * c11) + q11
+                for z, r in obs:
+                    # ``update`` on the 2 x 2 block (Joseph form)
+                    y = z - x0
+                    S = p00 + r
+                    si = 1.0 / S
+                    k0 = p00 * si
+                    k1 = p01 * si
+                    x0 = x0 + k0 * y
+                    x1 = x1 + k1 * y
+                    b00 = p00 - k0 * p00
+                    b10 = p01 - k1 * p00
+                    p00, p01, p11 = (
+                        b00 - b00 * k0 + r * k0 * k0,
+                        (p01 - k0 * p01) - b00 * k1 + r * k0 * k1,
+                        (p11 - k1 * p01) - b10 * k1 + r * k1 * k1,
+                    )
+                    ll -= 0.5 * (LOG_2PI + math.log(S) + y * y / S)
+                new.append((x0, x1, 0.0, p00, p01, 0.0, p11, 0.0, 0.0))
+            else:
+                m0 = m1 = m2 = c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+                for i in rng:
+                    wi = w[i]
+                    si = states[i]
+                    m0 += si[0] * wi
+                    m1 += si[1] * wi
+                    m2 += si[2] * wi
+                for i in rng:
+                    wi = w[i]
+                    x0, x1, x2, p00, p01, p02, p11, p12, p22 = states[i]
+                    d0 = x0 - m0
+                    d1 = x1 - m1
+                    d2 = x2 - m2
+                    c00 += wi * (d0 * d0 + p00)
+                    c01 += wi * (d0 * d1 + p01)
+                    c02 += wi * (d0 * d2 + p02)
+                    c11 += wi * (d1 * d1 + p11)
+                    c12 += wi * (d1 * d2 + p12)
+                    c22 += wi * (d2 * d2 + p22)
+                s = predict((m0, m1, m2, c00, c01, c02, c11, c12, c22), self.fs[j], self.qs[j])
+                for z, r in obs:
+                    s, y, S = update(s, z, r)
+                    ll -= 0.5 * (LOG_2PI + math.log(S) + y * y / S)
+                new.append(s)
+            lls.append(ll)
+        self.states = new
+        if not obs:
+            # nothing measured: the mode probabilities are the predicted ones
+            self.mu = cbar
+            return _NAN
+        # μ_j = c̄_j L_j / Σ_k c̄_k L_k (L floored as in filterpy, so no mode's probability is 0)
+        post = [0.0] * n
+        total = 0.0
+        for j in rng:
+            L = math.exp(lls[j])
+            if L == 0.0:
+                L = LIKELIHOOD_FLOOR
+            p = cbar[j] * L
+            post[j] = p
+            total += p
+        for j in rng:
+            post[j] /= total
+        self.mu = post
+        # log Σ_j c̄_j L_j, by log-sum-exp so that it does not underflow
+        top = max(lls)
+        acc = 0.0
+        for j in rng:
+            acc += cbar[j] * math.exp(lls[j] - top)
+        return top + math.log(acc)
+
+    def _forecast_mean(self) -> float:
+        """ψ̂[n + m] = Σ_j c̄ᵐ_j a_j·x0ᵐ_j = Σ_j Σ_i Mᵐ_ij μ_i a_j·x_i."""
+        Mm = self.Mm
+        mu = self.mu
+        states = self.states
+        rng = range(self.n)
+        out = 0.0
+        for j in rng:
+            a0, a1, a2 = self.a[j]
+            for i in rng:
+                s = states[i]
+                out += Mm[i][j] * mu[i] * (a0 * s[0] + a1 * s[1] + a2 * s[2])
+        return out
+
+    def step(self, zs: Sequence[float]) -> float:
+        """One IMM cycle on ``zs`` (one value per stream, NaN = missing); return ψ̂[n + m]."""
+        self.log_likelihood = self._filter(zs)
+        out = self._forecast_mean()
+        self.forecast = out
+        return out
+
+    def negative_log_likelihood(self, zs: NDArray[np.float64]) -> float:
+        """−Σ_n log Σ_j c̄_j L_j over a whole series from the prior (the ML objective).
+
+        ``zs`` has shape (N, k). The state is left at the end of the series.
+        """
+        self.reset()
+        total = 0.0
+        for row in zs.tolist():
+            ll = self._filter(row)
+            if ll == ll:
+                total -= ll
+        return total
+
+    def forecast_mode_probabilities(self) -> list[float]:
+        """c̄ᵐ = μ Mᵐ: the mode probabilities predicted m frames on."""
+        Mm = self.Mm
+        mu = self.mu
+        rng = range(self.n)
+        return [sum([mu[i] * Mm[i][j] for i in rng]) for j in rng]
+
+    def forecast_variance(self) -> float:
+        """Variance (rad²) of ψ̂[n + m] under the mixture of the modes' m-step forecasts.
+
+        Mode j starts from its m-step mixed initial condition (ω^m_ij = M^m_ij μ_i / c̄ᵐ_j) and is
+        propagated m frames by its own model:
+        var_j = Σ_i ω^m_ij (a_j P_i a_j' + (a_j·x_i − ψ̂_j)²) + q_m,j, and
+        var = Σ_j c̄ᵐ_j (var_j + (ψ̂_j − ψ̂)²).
+        """
+        Mm = self.Mm
+        mu = self.mu
+        states = self.states
+        rng = range(self.n)
+        cm = self.forecast_mode_probabilities()
+        means = []
+        variances = []
+        for j in rng:
+            a0, a1, a2 = self.a[j]
+            w = [Mm[i][j] * mu[i] / cm[j] for i in rng]
+            proj = []
+            spread = []
+            for i in rng:
+                x0, x1, x2, p00, p01, p02, p11, p12, p22 = states[i]
+                proj.append(a0 * x0 + a1 * x1 + a2 * x2)
+                spread.append(
+                    a0 * (a0 * p00 + 2.0 * (a1 * p01 + a2 * p02))
+                    + a1 * (a1 * p11 + 2.0 * a2 * p12)
+                    + a2 * a2 * p22
+                )
+            mj = sum([w[i] * proj[i] for i in rng])
+            vj = sum([w[i] * (spread[i] + (proj[i] - mj) ** 2) for i in rng]) + self.qm[j]
+            means.append(mj)
+            variances.append(vj)
+        mean = sum([cm[j] * means[j] for j in rng])
+        return sum([cm[j] * (variances[j] + (means[j] - mean) ** 2) for j in rng])
+
+    def combined(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The IMM's combined posterior x = Σ μ_j x_j, P = Σ μ_j (P_j + d_j d_j'), (3,), (3, 3)."""
+        xs, Ps = zip(*(unpack_state(s) for s in self.states))
+        mu = np.asarray(self.mu)
+        x = np.zeros(3)
+        for mj, xj in zip(mu, xs):
+            x += xj * mj
+        P = np.zeros((3, 3))
+        for mj, xj, Pj in zip(mu, xs, Ps):
+            d = xj - x
+            P += mj * (np.outer(d, d) + Pj)
+        return x, P

@@ -1,0 +1,67 @@
+"""Two-stream fusion: one Kalman filter or IMM fed by both ψ_vis and ψ_kin.
+
+The classical counterpart of the paper's stacking ensemble. Both streams measure ψ directly, so
+the filter has two measurement rows, H = [[1, 0, 0], [1, 0, 0]], and a diagonal R = diag(R_vis,
+R_kin) with each stream's own noise (``fit``: each stream's error against the reference ψ of the
+training series). At a frame where one stream is NaN (an ArUco marker lost, say) the filter
+updates with the other one only; where both are NaN it only predicts.
+
+The fast backend applies the two measurements as sequential scalar updates, which for a diagonal
+R is exact (the joint Gaussian factorises); the filterpy backend makes one joint update with the
+finite rows of H and R. The tests check they agree to 1e-9.
+
+A fusion predictor takes a ``Series`` with two columns (``n_streams = 2``), e.g.
+``series.select("vis", "kin")``, and ``step([z_vis, z_kin])``.
+"""
+
+from __future__ import annotations
+
+from numpy.typing import ArrayLike
+
+from estimators.imm import IMMPredictor
+from estimators.kalman import KalmanPredictor
+
+__all__ = ["IMMFusion", "KalmanFusion"]
+
+
+def _pair(z: ArrayLike, name: str) -> tuple[float, float]:
+    try:
+        a, b = z  # type: ignore[misc]
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{name} takes one value per stream at each step, [z_vis, z_kin]; got {z!r}"
+        ) from None
+    return (float(a), float(b))
+
+
+class KalmanFusion(KalmanPredictor):
+    """A Kalman predictor (CV by default) of ψ fed by two streams with their own R.
+
+    Parameters and attributes are those of ``KalmanPredictor``; ``r_`` has shape (2,) and
+    ``step`` takes ``[z_vis, z_kin]`` (either may be NaN). Default name
+    ``"KalmanFusion" + model.name``.
+    """
+
+    n_streams = 2
+
+    def _default_name(self) -> str:
+        return f"KalmanFusion{self.model.name}"
+
+    def _step(self, z: float | ArrayLike) -> float:
+        return self._engine.step(_pair(z, self.name))
+
+
+class IMMFusion(IMMPredictor):
+    """An IMM predictor (hold / move / accelerate) of ψ fed by two streams with their own R.
+
+    Parameters and attributes are those of ``IMMPredictor``; ``r_`` has shape (2,) and ``step``
+    takes ``[z_vis, z_kin]`` (either may be NaN). Default name ``"IMMFusion"``.
+    """
+
+    n_streams = 2
+
+    def _default_name(self) -> str:
+        return "IMMFusion"
+
+    def _step(self, z: float | ArrayLike) -> float:
+        return self._engine.step(_pair(z, self.name))

@@ -1,0 +1,597 @@
+"""An interacting-multiple-model (IMM) predictor of ψ: hold, move, accelerate.
+
+Three Kalman filters over one shared state [ψ, ψ̇, ψ̈] (``_models``), one per way an operator
+turns the object: HOLD (near-constant position), CV (a steady rotation), CA (starting or stopping
+one). A Markov chain switches between them with ``M[i, j]`` = P(mode i at n−1 → mode j at n);
+rows sum to 1 (asserted). This is the convention of filterpy's ``IMMEstimator`` *code*
+(c̄ = μ M), whose docstring states the transpose; tests/test_estimators_imm.py shows which.
+
+One frame n is the IMM cycle of Bar-Shalom, Li & Kirubarajan (2001, §11.6.6):
+
+1. predicted mode probabilities c̄_j = Σ_i μ_i M_ij and mixing weights ω_ij = M_ij μ_i / c̄_j;
+2. mixed initial condition of each mode, x0_j = Σ_i ω_ij x_i,
+   P0_j = Σ_i ω_ij (P_i + (x_i − x0_j)(x_i − x0_j)');
+3. each mode predicts from its x0_j, P0_j and updates with the finite observations (Joseph form);
+4. μ_j ∝ c̄_j L_j with L_j the mode's measurement likelihood (NaN observation: μ = c̄).
+
+The m-step forecast applies the same interaction once over m frames: the modes' predicted
+probabilities c̄ᵐ = μ Mᵐ, mixing weights ωᵐ_ij = Mᵐ_ij μ_i / c̄ᵐ_j, each mode's mixed condition
+propagated m frames by its own model, and ψ̂[n + m] = Σ_j c̄ᵐ_j ψ̂_j (the variance adds the spread
+of the modes). For m = 1 this is exactly the IMM's own prediction of the next frame. It reads the
+filter state and never changes it.
+
+``mode_probabilities`` (μ after each step, hold/move/accelerate) is the interpretable "is the
+operator moving?" signal of the report.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import IMMEstimator, KalmanFilter
+from filterpy.kalman import predict as kf_predict
+from numpy.typing import ArrayLike, NDArray
+from scipy.special import expit, logit
+
+from estimators._common import FilterTrace, check_lookahead
+from estimators._fast import FastIMM, pack_f, pack_q, pack_state, unpack_state
+from estimators._fitting import (
+    fit_chunks,
+    has_observations,
+    minimize_log,
+    reference_r,
+    training_dt,
+)
+from estimators._models import (
+    DEFAULT_Q,
+    DIM_X,
+    Backend,
+    MotionModel,
+    check_transition,
+    coerce_enum,
+    forecast_row,
+    markov_power,
+    process_noise,
+    transition_matrix,
+)
+from estimators.interface import BasePredictor, Series
+from estimators.kalman import SequentialKalmanFilter, fit_kalman_noise, stream_r
+
+__all__ = ["IMMConfig", "IMMPredictor"]
+
+_NAN = float("nan")
+_LN10 = math.log(10.0)
+_DEFAULT_MODES = (MotionModel.HOLD, MotionModel.CV, MotionModel.CA)
+
+
+@dataclass(frozen=True)
+class IMMConfig:
+    """Settings of an IMM predictor: its modes, defaults before ``fit`` and the fit's budget.
+
+    Parameters
+    ----------
+    modes : tuple of MotionModel
+        The modes, in the order of ``mode_probabilities``: hold, move (CV), accelerate (CA).
+    q : tuple of float or None
+        Process-noise intensity of each mode before ``fit``; None takes each model's
+        ``DEFAULT_Q``.
+    r : float or tuple of float
+        Measurement-noise variance before ``fit``, rad², for every stream or one per stream
+        ((0.02 rad)², an ArUco angle's error).
+    p_stay : float
+        Before ``fit``: M[i, i], the probability of staying in a mode from one frame to the next;
+        the rest is shared equally by the other modes. 0.95 at 30 fps is a mean dwell of 20 frames
+        (0.67 s), the order of an operator's hold or turn.
+    transition : tuple of tuples or None
+        A full transition matrix ``M[i, j]`` = P(i → j) (rows sum to 1, every entry > 0) that
+        replaces ``p_stay``; ``fit`` then keeps it and learns only the noise levels.
+    mu0 : tuple of float or None
+        Mode probabilities at the start of a session; None is uniform.
+    dt : float
+        Frame period in s until ``fit`` measures it (a 30 fps camera).
+    p0 : tuple of 3 floats
+        Prior variances of ψ, ψ̇, ψ̈ at the start of a session (rad², (rad/s)², (rad/s²)²): wide.
+    fit_r_from_reference : bool
+        Whether ``fit`` takes R from the training error against the reference ψ (else R is
+        searched by maximum likelihood with the single-model filters).
+    max_fit_frames : int
+        Training frames in the IMM's own likelihood (a fast IMM step costs about 20 µs, so 1200
+        frames, 40 s at 30 fps, keep one evaluation near 25 ms and the fit near 1 s).
+    single_fit_frames : int
+        Training frames in the likelihood of the single-model filters that give the CV and CA
+        modes their q (a fast Kalman step costs about 4 µs; 3000 frames are 100 s at 30 fps).
+    search_decades : float
+        The likelihood searches of the noise intensities span the start × 10^(± this).
+    """
+
+    modes: tuple[MotionModel, ...] = _DEFAULT_MODES
+    q: tuple[float, ...] | None = None
+    r: float | tuple[float, ...] = 4e-4
+    p_stay: float = 0.95
+    transition: tuple[tuple[float, ...], ...] | None = None
+    mu0: tuple[float, ...] | None = None
+    dt: float = 1.0 / 30.0
+    p0: tuple[float, float, float] = (1.0, 4.0, 100.0)
+    fit_r_from_reference: bool = True
+    max_fit_frames: int = 1200
+    single_fit_frames: int = 3000
+    search_decades: float = 3.0
+
+    def __post_init__(self) -> None:
+        modes = tuple(coerce_enum(m, MotionModel, "IMMConfig: modes") for m in self.modes)
+        if len(modes) < 2:
+            raise ValueError(f"IMMConfig: an IMM needs at least 2 modes, got {len(modes)}")
+        object.__setattr__(self, "modes", modes)
+        n = len(modes)
+        if self.q is not None:
+            if len(self.q) != n or not all(_positive(v) for v in self.q):
+                raise ValueError(f"IMMConfig: q needs {n} finite values > 0, got {self.q}")
+        r = self.r if isinstance(self.r, (tuple, list)) else (self.r,)
+        if not r or not all(_positive(v) for v in r):
+            raise ValueError(f"IMMConfig: r must hold finite numbers > 0, got {self.r!r}")
+        if not (0.0 < float(self.p_stay) < 1.0):
+            raise ValueError(f"IMMConfig: p_stay must lie in (0, 1), got {self.p_stay!r}")
+        if self.transition is not None:
+            M = np.asarray(self.transition, dtype=np.float64)
+            if M.shape != (n, n):
+                raise ValueError(f"IMMConfig: transition must be ({n}, {n}), got {M.shape}")
+            check_transition(M, "IMMConfig: transition")
+            if np.any(M <= 0):
+                raise ValueError(
+                    "IMMConfig: every entry of transition must be > 0 (a mode that cannot be"
+                    f" reached gives a zero predicted probability and 0/0 mixing): {M.tolist()}"
+                )
+        if self.mu0 is not None:
+            if len(self.mu0) != n or not all(_positive(v) for v in self.mu0):
+                raise ValueError(f"IMMConfig: mu0 needs {n} values > 0, got {self.mu0}")
+        if not _positive(self.dt):
+            raise ValueError(f"IMMConfig: dt must be a finite number > 0 (s), got {self.dt!r}")
+        if len(self.p0) != DIM_X or not all(_positive(v) for v in self.p0):
+            raise ValueError(f"IMMConfig: p0 needs 3 variances > 0 (ψ, ψ̇, ψ̈), got {self.p0}")
+        for what in ("max_fit_frames", "single_fit_frames"):
+            if int(getattr(self, what)) < 1:
+                raise ValueError(f"IMMConfig: {what} must be >= 1, got {getattr(self, what)}")
+        if not _positive(self.search_decades):
+            raise ValueError(f"IMMConfig: search_decades must be > 0, got {self.search_decades}")
+
+
+def _positive(value: object) -> bool:
+    return (
+        not isinstance(value, bool)
+        and isinstance(value, (int, float))
+        and 0.0 < float(value) < math.inf
+    )
+
+
+def stay_matrix(n: int, p_stay: float) -> NDArray[np.float64]:
+    """The (n, n) transition matrix with ``p_stay`` on the diagonal, the rest shared equally."""
+    M = np.full((n, n), (1.0 - p_stay) / (n - 1))
+    np.fill_diagonal(M, p_stay)
+    return M
+
+
+# -- the reference backend ----------------------------------------------------------------------
+class _FilterpyIMM:
+    """``filterpy.kalman.IMMEstimator`` over ``KalmanFilter`` modes, with the m-step forecast.
+
+    filterpy's ``IMMEstimator.update`` has no branch for a missing measurement (it would reuse
+    the last likelihoods), so a frame with no finite observation predicts, lets every filter take
+    its own ``update(None)`` branch, and sets μ = c̄ with filterpy's own mixing routine. With two
+    streams the modes are ``kalman.SequentialKalmanFilter`` (filterpy's ``update_sequential`` on
+    the finite streams), so a missing stream is skipped.
+    """
+
+    def __init__(
+        self,
+        Fs: Sequence[NDArray[np.float64]],
+        Qs: Sequence[NDArray[np.float64]],
+        M: NDArray[np.float64],
+        r: Sequence[float],
+        p0: Sequence[float],
+        mu0: Sequence[float],
+        m: int,
+    ) -> None:
+        self.Fs = [np.array(F) for F in Fs]
+        self.Qs = [np.array(Q) for Q in Qs]
+        self.M = np.array(M, dtype=np.float64)
+        self.Mm = markov_power(self.M, m)
+        self.k = len(r)
+        self.H = np.zeros((self.k, DIM_X))  # (k, 3): every stream measures ψ
+        self.H[:, 0] = 1.0
+        self.R = np.diag(np.asarray(r, dtype=np.float64))  # (k, k)
+        self.P0 = np.diag(np.asarray(p0, dtype=np.float64))  # (3, 3)
+        self.mu0 = np.asarray(mu0, dtype=np.float64)
+        self.m = m
+        self.reset()
+
+    def reset(self) -> None:
+        filters = []
+        cls = KalmanFilter if self.k == 1 else SequentialKalmanFilter
+        for F, Q in zip(self.Fs, self.Qs):
+            kf = cls(dim_x=DIM_X, dim_z=self.k)
+            kf.F, kf.Q, kf.H, kf.R = F, Q, self.H, self.R
+            kf.x = np.zeros((DIM_X, 1))
+            kf.P = self.P0.copy()
+            filters.append(kf)
+        self.imm = IMMEstimator(filters, self.mu0, self.M)
+        self.log_likelihood = _NAN
+        self._forecast()
+
+    def step1(self, z: float) -> float:
+        return self.step((z,))
+
+    def step(self, zs: Sequence[float]) -> float:
+        imm = self.imm
+        z = np.asarray(zs, dtype=np.float64).reshape(self.k)
+        ok = np.isfinite(z)
+        imm.predict()
+        cbar = imm.cbar.copy()  # c̄ = μ M, used by update below
+        if not ok.any():
+            for f in imm.filters:
+                f.update(None)
+            imm.mu = cbar
+            imm._compute_mixing_probabilities()  # filterpy's own ω and next c̄ from μ
+            imm._compute_state_estimate()
+            self.log_likelihood = _NAN
+        else:
+            imm.update(z.reshape(-1, 1))  # (SequentialKalmanFilter skips a NaN stream)
+            lls = np.array([f.log_likelihood for f in imm.filters])
+            top = lls.max()
+            self.log_likelihood = float(top + np.log(np.dot(cbar, np.exp(lls - top))))
+        return self._forecast()
+
+    def _forecast(self) -> float:
+        imm = self.imm
+        mu = imm.mu
+        cm = mu @ self.Mm  # c̄ᵐ_j = Σ_i μ_i Mᵐ_ij
+        means, variances = [], []
+        for j, (F, Q) in enumerate(zip(self.Fs, self.Qs)):
+            w = self.Mm[:, j] * mu / cm[j]  # ωᵐ_ij
+            x = sum(wi * f.x for wi, f in zip(w, imm.filters))
+            P = sum(wi * (np.outer(f.x - x, f.x - x) + f.P) for wi, f in zip(w, imm.filters))
+            for _ in range(self.m):
+                x, P = kf_predict(x, P, F, Q)
+            means.append(float(x[0, 0]))
+            variances.append(float(P[0, 0]))
+        mean = float(np.dot(cm, means))
+        self.forecast = mean
+        self._forecast_variance = float(
+            np.dot(cm, np.asarray(variances) + (np.asarray(means) - mean) ** 2)
+        )
+        self._cm = cm
+        return mean
+
+    def forecast_variance(self) -> float:
+        return self._forecast_variance
+
+    def forecast_mode_probabilities(self) -> list[float]:
+        return [float(v) for v in self._cm]
+
+    @property
+    def mu(self) -> list[float]:
+        return [float(v) for v in self.imm.mu]
+
+    def mode_states(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        xs = np.stack([f.x[:, 0] for f in self.imm.filters])  # (r, 3)
+        Ps = np.stack([f.P for f in self.imm.filters])  # (r, 3, 3)
+        return xs, Ps
+
+    def combined(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return self.imm.x[:, 0].copy(), self.imm.P.copy()
+
+
+def make_imm_engine(
+    modes: Sequence[MotionModel],
+    dt: float,
+    q: Sequence[float],
+    M: NDArray[np.float64],
+    r: Sequence[float],
+    p0: Sequence[float],
+    mu0: Sequence[float],
+    m: int,
+    backend: Backend,
+) -> FastIMM | _FilterpyIMM:
+    """An IMM over ``modes`` (intensities q), transition M, per-stream R, lookahead m."""
+    check_transition(M, "IMM transition matrix")
+    Fs = [transition_matrix(mode, dt) for mode in modes]
+    Qs = [process_noise(mode, dt, qj) for mode, qj in zip(modes, q)]
+    if backend is Backend.FILTERPY:
+        return _FilterpyIMM(Fs, Qs, M, r, p0, mu0, m)
+    rows = [forecast_row(F, Q, m) for F, Q in zip(Fs, Qs)]
+    return FastIMM(
+        [pack_f(F) for F in Fs],
+        [pack_q(Q) for Q in Qs],
+        M,
+        markov_power(M, m),
+        r,
+        pack_state(np.zeros(DIM_X), np.diag(np.asarray(p0, dtype=np.float64))),
+        mu0,
+        [(float(a[0]), float(a[1]), float(a[2])) for a, _ in rows],
+        [qm for _, qm in rows],
+        [mode.dim for mode in modes],
+    )
+
+
+# -- the predictor ------------------------------------------------------------------------------
+class IMMPredictor(BasePredictor):
+    """ψ̂[n + m] from an IMM of hold / move / accelerate modes; gives the mode probabilities.
+
+    Parameters
+    ----------
+    lookahead : int
+        m, frames ahead (>= 0).
+    backend : Backend
+        ``Backend.FAST`` (default) or ``Backend.FILTERPY`` (the reference); same outputs.
+    config : IMMConfig, optional
+        Modes, defaults before ``fit`` and settings of the fit.
+    name : str, optional
+        Default ``"IMM"``.
+
+    Attributes
+    ----------
+    modes : tuple of MotionModel
+        The modes, in the order of every per-mode array.
+    dt_ : float
+        Frame period (s) measured on the training series (after ``fit``).
+    r_ : ndarray, shape (k,)
+        Measurement-noise variance of each stream, rad² (after ``fit``).
+    q_ : ndarray, shape (r,)
+        Each mode's process-noise intensity (after ``fit``).
+    transition_matrix_ : ndarray, shape (r, r)
+        ``M[i, j]`` = P(mode i → mode j) (after ``fit``).
+    nll_ : float
+        Negative log-likelihood per observed training frame at the fitted parameters.
+    forecast : float
+        ψ̂[n + m] (rad) after the last step.
+    forecast_variance : float
+        Its variance (rad²), computed when read (fast backend).
+    mode_probabilities : ndarray, shape (r,)
+        P(mode j at frame n | observations up to n) after the last step; sums to 1.
+    forecast_mode_probabilities : ndarray, shape (r,)
+        The mode probabilities predicted for frame n + m, μ Mᵐ.
+    log_likelihood : float
+        log p(observations at n | past) = log Σ_j c̄_j L_j of the last step (NaN if none).
+    x, P : ndarray, shapes (3,), (3, 3)
+        The combined posterior Σ_j μ_j x_j and its covariance.
+    mode_x, mode_P : ndarray, shapes (r, 3), (r, 3, 3)
+        Each mode's posterior state and covariance.
+    M : ndarray, shape (r, r)
+        The transition matrix in use.
+    """
+
+    n_streams = 1
+    requires_fit = False
+    handles_missing = True
+    gives_variance = True
+
+    def __init__(
+        self,
+        lookahead: int = 1,
+        backend: Backend | str = Backend.FAST,
+        config: IMMConfig | None = None,
+        name: str | None = None,
+    ) -> None:
+        self.backend = coerce_enum(backend, Backend, f"{type(self).__name__}: backend")
+        self.config = config if config is not None else IMMConfig()
+        if not isinstance(self.config, IMMConfig):
+            raise TypeError(f"config must be an IMMConfig, got {type(self.config).__name__}")
+        self.name = name if name is not None else self._default_name()
+        self._m = check_lookahead(lookahead, self.name)
+        cfg = self.config
+        self.modes: tuple[MotionModel, ...] = cfg.modes
+        n = len(self.modes)
+        self._dt = cfg.dt
+        self._q = list(cfg.q) if cfg.q is not None else [DEFAULT_Q[mode] for mode in self.modes]
+        self._r = stream_r(cfg.r, self.n_streams, self.name)
+        self._M = (
+            np.asarray(cfg.transition, dtype=np.float64)
+            if cfg.transition is not None
+            else stay_matrix(n, cfg.p_stay)
+        )
+        self._mu0 = list(cfg.mu0) if cfg.mu0 is not None else [1.0 / n] * n
+        self._build()
+
+    def _default_name(self) -> str:
+        return "IMM"
+
+    @property
+    def lookahead(self) -> int:  # type: ignore[override]
+        """m, frames ahead. Setting it keeps the fitted parameters and resets the filter."""
+        return self._m
+
+    @lookahead.setter
+    def lookahead(self, value: int) -> None:
+        self._m = check_lookahead(value, self.name)
+        self._build()
+
+    def _build(self) -> None:
+        self._engine = make_imm_engine(
+            self.modes, self._dt, self._q, self._M, self._r, self.config.p0, self._mu0,
+            self._m, self.backend,
+        )  # fmt: skip
+
+    # -- state ------------------------------------------------------------------------------
+    @property
+    def M(self) -> NDArray[np.float64]:
+        return self._M.copy()
+
+    @property
+    def forecast(self) -> float:
+        return float(self._engine.forecast)
+
+    @property
+    def forecast_variance(self) -> float:
+        return float(self._engine.forecast_variance())
+
+    @property
+    def mode_probabilities(self) -> NDArray[np.float64]:
+        return np.array(self._engine.mu, dtype=np.float64)
+
+    @property
+    def forecast_mode_probabilities(self) -> NDArray[np.float64]:
+        return np.array(self._engine.forecast_mode_probabilities(), dtype=np.float64)
+
+    @property
+    def log_likelihood(self) -> float:
+        return float(self._engine.log_likelihood)
+
+    @property
+    def x(self) -> NDArray[np.float64]:
+        return self._engine.combined()[0]
+
+    @property
+    def P(self) -> NDArray[np.float64]:
+        return self._engine.combined()[1]
+
+    @property
+    def mode_x(self) -> NDArray[np.float64]:
+        return self._mode_states()[0]
+
+    @property
+    def mode_P(self) -> NDArray[np.float64]:
+        return self._mode_states()[1]
+
+    def _mode_states(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        engine = self._engine
+        if isinstance(engine, FastIMM):
+            xs, Ps = zip(*(unpack_state(s) for s in engine.states))
+            return np.stack(xs), np.stack(Ps)  # (r, 3), (r, 3, 3)
+        return engine.mode_states()
+
+    # -- the algorithm ----------------------------------------------------------------------
+    def _fit(self, train: list[Series], val: list[Series] | None) -> None:
+        """Maximum likelihood of the innovations on ``train`` (val is not needed).
+
+        1. R of each stream from its error against the reference ψ (``_fitting.reference_r``);
+        2. q of each CV / CA mode: the maximum-likelihood q of a single Kalman filter of that
+           model (cheap, and the IMM's search starts there);
+        3. q of the HOLD modes and the stay probability of M: maximum likelihood of the IMM's own
+           innovations, log Σ_j c̄_j L_j, by bounded searches over log q and logit p_stay, in
+           turn (on ``max_fit_frames`` frames). A ``config.transition`` is kept as given.
+        """
+        cfg = self.config
+        dt = training_dt(train, self.name)
+        ref = reference_r(train) if cfg.fit_r_from_reference else [None] * self.n_streams
+        r = [v if v is not None else d for v, d in zip(ref, stream_r(cfg.r, len(ref), self.name))]
+        free = [c for c, v in enumerate(ref) if v is None]
+        q = list(cfg.q) if cfg.q is not None else [DEFAULT_Q[mode] for mode in self.modes]
+        single: dict[MotionModel, float] = {}
+        for j, mode in enumerate(self.modes):
+            if mode is MotionModel.HOLD:
+                continue
+            if mode not in single:
+                qj, rj, _ = fit_kalman_noise(
+                    mode, train, dt, q[j], r, free, cfg.p0, cfg.single_fit_frames,
+                    cfg.search_decades + 1.0,
+                )
+                single[mode] = qj
+                if free:  # R searched with the first moving model; kept from then on
+                    r, free = rj, []
+            q[j] = single[mode]
+        n = len(self.modes)
+        p_stay = cfg.p_stay
+        chunks = fit_chunks(train, cfg.max_fit_frames)
+        hold = [j for j, mode in enumerate(self.modes) if mode is MotionModel.HOLD]
+
+        def nll(qq: Sequence[float], ps: float) -> float:
+            M = self._M if cfg.transition is not None else stay_matrix(n, ps)
+            engine = make_imm_engine(
+                self.modes, dt, qq, M, r, cfg.p0, self._mu0, 0, Backend.FAST
+            )
+            assert isinstance(engine, FastIMM)
+            return sum(engine.negative_log_likelihood(c) for c in chunks)
+
+        if not has_observations(chunks):
+            warnings.warn(
+                f"{self.name}: no finite observation in the training series; keeping the default"
+                " noise levels and transition matrix",
+                stacklevel=3,
+            )
+        else:
+            if hold:
+                q_hold = q[hold[0]]
+
+                def nll_hold(theta: NDArray[np.float64]) -> float:
+                    qq = list(q)
+                    for j in hold:
+                        qq[j] = math.exp(theta[0])
+                    return nll(qq, p_stay)
+
+                (t,) = minimize_log(
+                    nll_hold, [math.log(q_hold)], [cfg.search_decades * _LN10], 0.15, 40
+                )
+                for j in hold:
+                    q[j] = math.exp(t)
+            if cfg.transition is None:
+                (t,) = minimize_log(
+                    lambda th: nll(q, float(expit(th[0]))), [float(logit(p_stay))], [4.0], 0.15, 40
+                )
+                p_stay = float(expit(t))
+        M = self._M if cfg.transition is not None else stay_matrix(n, p_stay)
+        n_obs = int(sum(np.isfinite(c).any(axis=1).sum() for c in chunks))
+        self.dt_ = dt
+        self.r_ = np.asarray(r, dtype=np.float64)
+        self.q_ = np.asarray(q, dtype=np.float64)
+        self.transition_matrix_ = M.copy()
+        self.nll_ = nll(q, p_stay) / n_obs if n_obs else _NAN
+        self._dt, self._r, self._q, self._M = dt, list(r), list(q), M
+        self._build()
+
+    def _reset(self) -> None:
+        self._engine.reset()
+
+    def _step(self, z: float | ArrayLike) -> float:
+        return self._engine.step((float(z),))  # type: ignore[arg-type]
+
+    def _rows(self, series: Series) -> list:
+        # one tuple of Python floats per frame, as step() builds it
+        return [tuple(row) for row in series.z.tolist()]
+
+    def _predict_series(self, series: Series) -> NDArray[np.float64]:
+        engine = self._engine
+        engine.reset()
+        step = engine.step
+        return np.array([step(z) for z in self._rows(series)], dtype=np.float64)
+
+    def trace(self, series: Series) -> FilterTrace:
+        """Reset, run over ``series`` and return every frame's outputs, mode probabilities
+        included (``FilterTrace``). The forecasts equal ``predict_series(series)``."""
+        self._check_fitted()
+        self._check_series(series)
+        engine = self._engine
+        engine.reset()
+        n = len(series)
+        out = np.empty((3, n))
+        mus = np.empty((n, len(self.modes)))
+        for i, z in enumerate(self._rows(series)):
+            out[0, i] = engine.step(z)
+            out[1, i] = engine.forecast_variance()
+            out[2, i] = engine.log_likelihood
+            mus[i] = engine.mu
+        return FilterTrace(out[0], out[1], np.full(n, _NAN), out[2], mus)
+
+    def mode_probabilities_series(self, series: Series) -> NDArray[np.float64]:
+        """Reset, run over ``series`` and return μ at every frame, shape (N, r) (rows sum to 1).
+
+        Columns follow ``modes`` (hold, move, accelerate by default).
+        """
+        self._check_fitted()
+        self._check_series(series)
+        engine = self._engine
+        engine.reset()
+        mus = np.empty((len(series), len(self.modes)))
+        for i, z in enumerate(self._rows(series)):
+            engine.step(z)
+            mus[i] = engine.mu
+        return mus
+
+    def __repr__(self) -> str:
+        modes = ",".join(mode.name for mode in self.modes)
+        return (
+            f"{type(self).__name__}(modes={modes}, lookahead={self._m},"
+            f" backend={self.backend.name}, name={self.name!r})"
+        )

@@ -1,0 +1,553 @@
+"""Kalman predictors of ψ: constant-velocity and constant-acceleration models, m frames ahead.
+
+A linear Kalman filter over the state [ψ, ψ̇, ψ̈] (``_models``: HOLD, CV, CA) with the discrete
+white-noise process models of Bar-Shalom, Li & Kirubarajan (2001, §6.3) built by
+``filterpy.common.Q_discrete_white_noise``, and a direct measurement of ψ (H = [1, 0, 0]) per
+stream. Each frame n: predict (x = Fx, P = FPF' + Q), then update with the finite observations
+(Joseph-form covariance update; a NaN observation means predict only), then forecast ψ m frames
+ahead without touching the filter: ψ̂[n + m] = (F^m x)[0] with variance
+(F^m P F^m' + Σ_{k<m} F^k Q F^k')[0, 0].
+
+``Backend.FILTERPY`` runs ``filterpy.kalman.KalmanFilter`` on the model's own dimension (1, 2 or
+3) and forecasts with the plain ``filterpy.kalman.predict`` function applied m times to copies;
+``Backend.FAST`` (the default) runs the same mathematics on plain floats (``_fast``). The two agree
+to 1e-9 on every output (tests/test_estimators_equivalence.py).
+
+``fit`` learns R of each stream from its error against the reference ψ of the training series
+and the process-noise intensity q by maximum likelihood of the innovations (``_fitting``).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+from filterpy.kalman import predict as kf_predict
+from numpy.typing import ArrayLike, NDArray
+
+from estimators._common import FilterTrace, check_lookahead
+from estimators._fast import FastKalman, pack_f, pack_q, pack_state, unpack_state
+from estimators._fitting import (
+    fit_chunks,
+    has_observations,
+    minimize_log,
+    reference_r,
+    training_dt,
+)
+from estimators._models import (
+    DEFAULT_Q,
+    DIM_X,
+    Backend,
+    MotionModel,
+    coerce_enum,
+    forecast_row,
+    process_noise,
+    transition_matrix,
+)
+from estimators.interface import BasePredictor, Series
+
+__all__ = ["Backend", "KalmanConfig", "KalmanPredictor", "MotionModel", "SequentialKalmanFilter"]
+
+_NAN = float("nan")
+_LN10 = math.log(10.0)
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """Settings of a Kalman predictor: its defaults before ``fit`` and how ``fit`` searches.
+
+    Parameters
+    ----------
+    dt : float
+        Frame period in s used until ``fit`` measures it on the training series (a 30 fps
+        camera, as in the reference set-up).
+    q : float or None
+        Process-noise intensity before ``fit`` (units in ``estimators._models``); None takes the
+        model's ``DEFAULT_Q`` (rotations of about 1 rad/s at 30 fps).
+    r : float or tuple of float
+        Measurement-noise variance before ``fit``, rad², for every stream or one per stream:
+        (0.02 rad)², the order of an ArUco angle's error.
+    p0 : tuple of 3 floats
+        Prior variances of ψ, ψ̇, ψ̈ at the start of a session (rad², (rad/s)², (rad/s²)²):
+        wide, so the first observations set the state (1 rad, 2 rad/s, 10 rad/s² standard
+        deviations).
+    fit_r_from_reference : bool
+        Whether ``fit`` takes R from the training error against the reference ψ (True), or
+        searches it by maximum likelihood together with q (False; also where a series has no
+        reference).
+    max_fit_frames : int
+        At most this many training frames enter the likelihood (a fast filter step costs a few
+        µs, so 6000 frames keep one evaluation near 20 ms).
+    search_decades : float
+        The likelihood search spans the starting value × 10^(± this) for every parameter.
+    """
+
+    dt: float = 1.0 / 30.0
+    q: float | None = None
+    r: float | tuple[float, ...] = 4e-4
+    p0: tuple[float, float, float] = (1.0, 4.0, 100.0)
+    fit_r_from_reference: bool = True
+    max_fit_frames: int = 6000
+    search_decades: float = 4.0
+
+    def __post_init__(self) -> None:
+        _check_positive("dt", self.dt)
+        if self.q is not None:
+            _check_positive("q", self.q)
+        for v in _as_tuple(self.r):
+            _check_positive("r", v)
+        if len(self.p0) != DIM_X:
+            raise ValueError(f"KalmanConfig: p0 needs {DIM_X} variances (ψ, ψ̇, ψ̈), got {self.p0}")
+        for v in self.p0:
+            _check_positive("p0", v)
+        if int(self.max_fit_frames) < 1:
+            raise ValueError(
+                f"KalmanConfig: max_fit_frames must be >= 1, got {self.max_fit_frames}"
+            )
+        _check_positive("search_decades", self.search_decades)
+
+
+def _as_tuple(value: float | tuple[float, ...]) -> tuple[float, ...]:
+    return tuple(value) if isinstance(value, (tuple, list)) else (value,)
+
+
+def stream_r(r: float | tuple[float, ...], k: int, name: str) -> list[float]:
+    """R of each of k streams from a config's ``r`` (one value for all, or one per stream).
+
+    Raises
+    ------
+    ValueError
+        If a tuple does not have k values.
+    """
+    values = _as_tuple(r)
+    if len(values) == 1:
+        return [float(values[0])] * k
+    if len(values) != k:
+        raise ValueError(f"{name}: config r has {len(values)} values for {k} stream(s)")
+    return [float(v) for v in values]
+
+
+def _check_positive(what: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+        0 < float(value) < math.inf
+    ):
+        raise ValueError(f"{what} must be a finite number > 0, got {value!r}")
+
+
+# -- the reference backend ----------------------------------------------------------------------
+class SequentialKalmanFilter(KalmanFilter):
+    """``filterpy.kalman.KalmanFilter`` whose ``update`` takes the finite streams one at a time.
+
+    Each finite entry of z is applied with filterpy's own ``update_sequential`` (a scalar
+    innovation, K = PH'/S, Joseph form), skipping NaN entries; the log-likelihood and NIS of the
+    frame are the sums of the scalar innovations' (for a diagonal R they equal the joint ones).
+    A joint update would invert S = [[P00 + r1, P00], [P00, P00 + r2]], whose condition number
+    P00 / r reaches 10^6 after a gap, and lose digits to rounding (5e-9 on ψ̂ in the tests, far
+    above the 1e-9 the fast path is held to); this reference does not.
+    ``IMMEstimator`` drives it like any ``KalmanFilter`` (it reads ``likelihood``).
+    """
+
+    def __init__(self, dim_x: int, dim_z: int) -> None:
+        super().__init__(dim_x=dim_x, dim_z=dim_z)
+        self.nis = _NAN
+        self._seq_log_likelihood = _NAN
+
+    def update(self, z, R=None, H=None):  # noqa: ANN001, ANN201 - filterpy's signature
+        if z is None:
+            self.nis = _NAN
+            self._seq_log_likelihood = _NAN
+            return super().update(None)
+        z = np.asarray(z, dtype=np.float64).reshape(self.dim_z)
+        R = self.R if R is None else R
+        H = self.H if H is None else H
+        nis = 0.0
+        ll = 0.0
+        for i in np.flatnonzero(np.isfinite(z)):
+            H_i = H[i : i + 1]  # (1, dim_x)
+            R_i = R[i : i + 1, i : i + 1]  # (1, 1)
+            # S_i = H_i P H_i' + R_i, the variance of the innovation update_sequential forms
+            S_i = float((H_i @ self.P @ H_i.T + R_i)[0, 0])
+            self.update_sequential(int(i), z[i], R_i, H_i)
+            y_i = float(self.y[i, 0])
+            nis += y_i * y_i / S_i
+            # log N(y_i; 0, S_i), written out (scipy's logpdf costs ~50 µs a call)
+            ll -= 0.5 * (math.log(2.0 * math.pi * S_i) + y_i * y_i / S_i)
+        self.nis = nis
+        self._seq_log_likelihood = ll
+        return None
+
+    @property
+    def log_likelihood(self) -> float:
+        return self._seq_log_likelihood
+
+    @property
+    def likelihood(self) -> float:
+        # as KalmanFilter.likelihood: floored so that an IMM mode never gets probability 0
+        value = math.exp(self._seq_log_likelihood)
+        return value if value > 0.0 else sys.float_info.min
+
+
+class _FilterpyKalman:
+    """``filterpy.kalman.KalmanFilter`` on the model's own dimension d, with the m-step forecast.
+
+    One stream: ``KalmanFilter.update``. Several: ``SequentialKalmanFilter`` (filterpy's
+    ``update_sequential`` per finite stream). Same interface as ``_fast.FastKalman`` (``reset``,
+    ``step``, ``step1``, ``forecast``, ``forecast_variance``, ``nis``, ``log_likelihood``,
+    ``state``).
+    """
+
+    def __init__(
+        self,
+        model: MotionModel,
+        F: NDArray[np.float64],
+        Q: NDArray[np.float64],
+        r: Sequence[float],
+        p0: Sequence[float],
+        m: int,
+    ) -> None:
+        d = model.dim
+        k = len(r)
+        self.d, self.k, self.m = d, k, m
+        self.F = F[:d, :d].copy()  # (d, d)
+        self.Q = Q[:d, :d].copy()  # (d, d)
+        self.H = np.zeros((k, d))  # (k, d): every stream measures ψ
+        self.H[:, 0] = 1.0
+        self.R = np.diag(np.asarray(r, dtype=np.float64))  # (k, k)
+        self.P0 = np.diag(np.asarray(p0, dtype=np.float64)[:d])  # (d, d)
+        cls = KalmanFilter if k == 1 else SequentialKalmanFilter
+        self.kf = cls(dim_x=d, dim_z=k)
+        self.kf.F, self.kf.Q, self.kf.H, self.kf.R = self.F, self.Q, self.H, self.R
+        self.reset()
+
+    def reset(self) -> None:
+        self.kf.x = np.zeros((self.d, 1))
+        self.kf.P = self.P0.copy()
+        self.nis = _NAN
+        self.log_likelihood = _NAN
+        self._forecast()
+
+    def step1(self, z: float) -> float:
+        return self.step((z,))
+
+    def step(self, zs: Sequence[float]) -> float:
+        kf = self.kf
+        z = np.asarray(zs, dtype=np.float64).reshape(self.k)
+        ok = np.isfinite(z)
+        kf.predict()
+        if not ok.any():
+            kf.update(None)  # filterpy's missing-measurement branch: the posterior is the prior
+            self.nis = _NAN
+            self.log_likelihood = _NAN
+        elif self.k == 1:
+            kf.update(z.reshape(1, 1))
+            self.nis = float((kf.y.T @ kf.SI @ kf.y)[0, 0])
+            self.log_likelihood = None  # read from kf when asked (scipy's logpdf is slow)
+        else:
+            kf.update(z)  # the finite streams, one at a time
+            self.nis = kf.nis
+            self.log_likelihood = kf.log_likelihood
+        return self._forecast()
+
+    @property
+    def log_likelihood(self) -> float:
+        """log N(y; 0, S) of the last step (filterpy computes it lazily, so do we)."""
+        if self._log_likelihood is None:
+            self._log_likelihood = float(self.kf.log_likelihood)
+        return self._log_likelihood
+
+    @log_likelihood.setter
+    def log_likelihood(self, value: float | None) -> None:
+        self._log_likelihood = value
+    def _forecast(self) -> float:
+        # m predictions on copies (the functional predict returns new arrays; kf is untouched)
+        x, P = self.kf.x, self.kf.P
+        for _ in range(self.m):
+            x, P = kf_predict(x, P, self.F, self.Q)
+        self.forecast = float(x[0, 0])
+        self.forecast_variance = float(P[0, 0])
+        return self.forecast
+
+    def state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        x = np.zeros(DIM_X)
+        P = np.zeros((DIM_X, DIM_X))
+        x[: self.d] = self.kf.x[:, 0]
+        P[: self.d, : self.d] = self.kf.P
+        return x, P
+
+
+def _fast_state(engine: FastKalman) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    return unpack_state(engine.s)
+
+
+def make_kalman_engine(
+    model: MotionModel,
+    dt: float,
+    q: float,
+    r: Sequence[float],
+    p0: Sequence[float],
+    m: int,
+    backend: Backend,
+) -> FastKalman | _FilterpyKalman:
+    """A Kalman filter of ``model`` with frame period dt (s), intensity q, per-stream R (rad²),
+    prior variances p0 and lookahead m, on ``backend``."""
+    F = transition_matrix(model, dt)
+    Q = process_noise(model, dt, q)
+    if backend is Backend.FILTERPY:
+        return _FilterpyKalman(model, F, Q, r, p0, m)
+    a, qm = forecast_row(F, Q, m)
+    s0 = pack_state(np.zeros(DIM_X), np.diag(np.asarray(p0, dtype=np.float64)))
+    return FastKalman(pack_f(F), pack_q(Q), r, s0, (float(a[0]), float(a[1]), float(a[2])), qm)
+
+
+def fit_kalman_noise(
+    model: MotionModel,
+    train: Sequence[Series],
+    dt: float,
+    q0: float,
+    r0: Sequence[float],
+    free_r: Sequence[int],
+    p0: Sequence[float],
+    max_frames: int,
+    decades: float,
+) -> tuple[float, list[float], float]:
+    """Maximum-likelihood q (and R of the streams in ``free_r``) of a Kalman filter of ``model``.
+
+    Minimises −Σ log N(y_n; 0, S_n) of the one-step innovations over the training frames
+    (``fit_chunks``), in log-parameters, on the fast backend.
+
+    Returns
+    -------
+    q : float
+        The intensity found.
+    r : list of float
+        R of every stream (those not in ``free_r`` as given in ``r0``).
+    nll : float
+        The negative log-likelihood per observed frame at the optimum (NaN with no observation).
+    """
+    chunks = fit_chunks(train, max_frames)
+    r = [float(v) for v in r0]
+    if not has_observations(chunks):
+        warnings.warn(
+            f"Kalman {model.name}: no finite observation in the training series; keeping the"
+            " default noise levels",
+            stacklevel=3,
+        )
+        return q0, r, _NAN
+    n_obs = int(sum(np.isfinite(c).any(axis=1).sum() for c in chunks))
+
+    def unpack(theta: NDArray[np.float64]) -> tuple[float, list[float]]:
+        rr = list(r)
+        for c, t in zip(free_r, theta[1:]):
+            rr[c] = math.exp(t)
+        return math.exp(theta[0]), rr
+
+    def nll(theta: NDArray[np.float64]) -> float:
+        q, rr = unpack(theta)
+        engine = make_kalman_engine(model, dt, q, rr, p0, 0, Backend.FAST)
+        assert isinstance(engine, FastKalman)
+        return sum(engine.negative_log_likelihood(c) for c in chunks)
+
+    start = [math.log(q0)] + [math.log(r[c]) for c in free_r]
+    theta = minimize_log(nll, start, [decades * _LN10] * len(start), xatol=0.05, max_evals=200)
+    q, r = unpack(theta)
+    return q, r, nll(theta) / n_obs
+
+
+# -- the predictor ------------------------------------------------------------------------------
+class KalmanPredictor(BasePredictor):
+    """ψ̂[n + m] from a Kalman filter with a constant-velocity or constant-acceleration model.
+
+    Parameters
+    ----------
+    model : MotionModel
+        ``MotionModel.CV`` (default), ``MotionModel.CA`` or ``MotionModel.HOLD`` (a random walk).
+    lookahead : int
+        m, frames ahead (>= 0; m = 0 gives the filtered ψ at frame n).
+    backend : Backend
+        ``Backend.FAST`` (default) or ``Backend.FILTERPY`` (the reference); same outputs.
+    config : KalmanConfig, optional
+        Defaults before ``fit`` and settings of the fit.
+    name : str, optional
+        Default ``"Kalman" + model.name`` (``KalmanCV``, ``KalmanCA``).
+
+    Attributes
+    ----------
+    dt_ : float
+        Frame period (s) measured on the training series (after ``fit``).
+    q_ : float
+        Process-noise intensity found by maximum likelihood (after ``fit``).
+    r_ : ndarray, shape (k,)
+        Measurement-noise variance of each stream, rad² (after ``fit``).
+    nll_ : float
+        Negative log-likelihood per observed training frame at the fitted parameters.
+    forecast : float
+        ψ̂[n + m] (rad) after the last ``step`` (from the prior after ``reset``).
+    forecast_variance : float
+        Its variance (rad²).
+    nis : float
+        Normalised innovation squared of the last step (NaN if nothing was observed); its mean
+        over a session is 1 × (number of streams observed) for a well-tuned filter.
+    log_likelihood : float
+        Log-likelihood of the last step's observations (NaN if none).
+    x, P : ndarray, shapes (3,), (3, 3)
+        Posterior state [ψ, ψ̇, ψ̈] (rad, rad/s, rad/s²) and covariance after the last step
+        (zeros in the derivatives the model does not use).
+    F, Q, R : ndarray, shapes (3, 3), (3, 3), (k, k)
+        The transition, process-noise and measurement-noise matrices in use.
+
+    Notes
+    -----
+    Before ``fit`` the filter runs on the defaults of ``config`` (``requires_fit`` is False).
+    ``step`` changes the filter state; the forecast is computed from copies and never changes
+    it. Before the first finite observation the forecast is the prior's (ψ̂ = 0 with a variance
+    of about ``p0[0]``).
+    """
+
+    n_streams = 1
+    requires_fit = False
+    handles_missing = True
+    gives_variance = True
+
+    def __init__(
+        self,
+        model: MotionModel | str = MotionModel.CV,
+        lookahead: int = 1,
+        backend: Backend | str = Backend.FAST,
+        config: KalmanConfig | None = None,
+        name: str | None = None,
+    ) -> None:
+        self.model = coerce_enum(model, MotionModel, f"{type(self).__name__}: model")
+        self.backend = coerce_enum(backend, Backend, f"{type(self).__name__}: backend")
+        self.config = config if config is not None else KalmanConfig()
+        if not isinstance(self.config, KalmanConfig):
+            raise TypeError(f"config must be a KalmanConfig, got {type(self.config).__name__}")
+        self.name = name if name is not None else self._default_name()
+        self._m = check_lookahead(lookahead, self.name)
+        cfg = self.config
+        self._dt = cfg.dt
+        self._q = cfg.q if cfg.q is not None else DEFAULT_Q[self.model]
+        self._r = stream_r(cfg.r, self.n_streams, self.name)
+        self._build()
+
+    def _default_name(self) -> str:
+        return f"Kalman{self.model.name}"
+
+    # -- parameters in use ------------------------------------------------------------------
+    @property
+    def lookahead(self) -> int:  # type: ignore[override]
+        """m, frames ahead. Setting it keeps the fitted noise levels and resets the filter."""
+        return self._m
+
+    @lookahead.setter
+    def lookahead(self, value: int) -> None:
+        self._m = check_lookahead(value, self.name)
+        self._build()
+
+    def _build(self) -> None:
+        self._engine = make_kalman_engine(
+            self.model, self._dt, self._q, self._r, self.config.p0, self._m, self.backend
+        )
+
+    @property
+    def F(self) -> NDArray[np.float64]:
+        return transition_matrix(self.model, self._dt)
+
+    @property
+    def Q(self) -> NDArray[np.float64]:
+        return process_noise(self.model, self._dt, self._q)
+
+    @property
+    def R(self) -> NDArray[np.float64]:
+        return np.diag(np.asarray(self._r, dtype=np.float64))
+
+    # -- state ------------------------------------------------------------------------------
+    @property
+    def forecast(self) -> float:
+        return float(self._engine.forecast)
+
+    @property
+    def forecast_variance(self) -> float:
+        return float(self._engine.forecast_variance)
+
+    @property
+    def nis(self) -> float:
+        return float(self._engine.nis)
+
+    @property
+    def log_likelihood(self) -> float:
+        return float(self._engine.log_likelihood)
+
+    @property
+    def x(self) -> NDArray[np.float64]:
+        return self._state()[0]
+
+    @property
+    def P(self) -> NDArray[np.float64]:
+        return self._state()[1]
+
+    def _state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        if isinstance(self._engine, FastKalman):
+            return _fast_state(self._engine)
+        return self._engine.state()
+
+    # -- the algorithm ----------------------------------------------------------------------
+    def _fit(self, train: list[Series], val: list[Series] | None) -> None:
+        # val is not needed: every parameter is a maximum-likelihood estimate on train.
+        cfg = self.config
+        dt = training_dt(train, self.name)
+        ref = reference_r(train) if cfg.fit_r_from_reference else [None] * self.n_streams
+        r0 = [v if v is not None else d for v, d in zip(ref, stream_r(cfg.r, len(ref), self.name))]
+        free = [c for c, v in enumerate(ref) if v is None]
+        q0 = cfg.q if cfg.q is not None else DEFAULT_Q[self.model]
+        q, r, nll = fit_kalman_noise(
+            self.model, train, dt, q0, r0, free, cfg.p0, cfg.max_fit_frames, cfg.search_decades
+        )
+        self.dt_, self.q_, self.r_, self.nll_ = dt, q, np.asarray(r), nll
+        self._dt, self._q, self._r = dt, q, list(r)
+        self._build()
+
+    def _reset(self) -> None:
+        self._engine.reset()
+
+    def _step(self, z: float | ArrayLike) -> float:
+        return self._engine.step1(float(z))  # type: ignore[arg-type]
+
+    def _rows(self, series: Series) -> list:
+        # Python floats, as step() converts them, so the loop below equals a loop of step()
+        return series.z[:, 0].tolist() if self.n_streams == 1 else series.z.tolist()
+
+    def _predict_series(self, series: Series) -> NDArray[np.float64]:
+        engine = self._engine
+        engine.reset()
+        step = engine.step1 if self.n_streams == 1 else engine.step
+        return np.array([step(z) for z in self._rows(series)], dtype=np.float64)
+
+    def trace(self, series: Series) -> FilterTrace:
+        """Reset, run over ``series`` and return every frame's outputs (``FilterTrace``).
+
+        The forecasts equal ``predict_series(series)``; the state is left after the last frame.
+        """
+        self._check_fitted()
+        self._check_series(series)
+        engine = self._engine
+        engine.reset()
+        step = engine.step1 if self.n_streams == 1 else engine.step
+        n = len(series)
+        out = np.empty((4, n))
+        for i, z in enumerate(self._rows(series)):
+            out[0, i] = step(z)
+            out[1, i] = engine.forecast_variance
+            out[2, i] = engine.nis
+            out[3, i] = engine.log_likelihood
+        return FilterTrace(out[0], out[1], out[2], out[3])
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(model={self.model.name}, lookahead={self._m},"
+            f" backend={self.backend.name}, name={self.name!r})"
+        )

@@ -1,0 +1,63 @@
+"""Persistence: ψ̂[n + m] is the latest finite observation at or before frame n.
+
+The floor every predictor is measured against (the ``skill`` of a result row is 1 − MSE / MSE of
+persistence). It ignores m: the object is predicted to stay where it was last seen. Before the
+first finite observation of a session it returns NaN (there is nothing to persist).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from estimators._common import check_lookahead
+from estimators.interface import BasePredictor, Series
+
+__all__ = ["Persistence"]
+
+_NAN = float("nan")
+
+
+class Persistence(BasePredictor):
+    """ψ̂[n + m] = the latest finite observation at or before n (NaN before any).
+
+    Parameters
+    ----------
+    lookahead : int
+        m, frames ahead (>= 0); the prediction does not depend on it.
+    name : str
+        Default ``"Persistence"``.
+
+    Attributes
+    ----------
+    last : float
+        The latest finite observation (rad), NaN before any in this session.
+    """
+
+    n_streams = 1
+    requires_fit = False
+    handles_missing = True
+    gives_variance = False
+
+    def __init__(self, lookahead: int = 1, name: str = "Persistence") -> None:
+        self.name = name
+        self.lookahead = check_lookahead(lookahead, name)
+        self.last = _NAN
+
+    def _reset(self) -> None:
+        self.last = _NAN
+
+    def _step(self, z: float | ArrayLike) -> float:
+        z = float(z)  # type: ignore[arg-type]
+        if z == z:  # not NaN
+            self.last = z
+        return self.last
+
+    def _predict_series(self, series: Series) -> NDArray[np.float64]:
+        # forward fill: index of the latest non-NaN frame at or before each n (-1 before any)
+        z = series.z[:, 0]
+        n = np.arange(len(z))
+        idx = np.maximum.accumulate(np.where(np.isnan(z), -1, n))  # NaN = missing, as in _step
+        out = np.where(idx >= 0, z[np.maximum(idx, 0)], np.nan)
+        self.last = float(out[-1]) if len(out) else _NAN
+        return out
