@@ -8,6 +8,13 @@
 from kinematics.allegro import FINGERS, TIP_FRAMES, AllegroHand, Side, allegro_urdf_path
 from kinematics.glove import DEXMO_JOINTS, GloveJoint, glove_limits
 from kinematics.psi import FKAngleConfig, FKAngleEstimator, grasp_angle
+from kinematics.retarget import (
+    FingertipIK,
+    FingertipRetargeter,
+    HumanHandModel,
+    IKConfig,
+    IKResult,
+)
 
 __all__ = [
     "DEXMO_JOINTS",
@@ -16,7 +23,12 @@ __all__ = [
     "AllegroHand",
     "FKAngleConfig",
     "FKAngleEstimator",
+    "FingertipIK",
+    "FingertipRetargeter",
     "GloveJoint",
+    "HumanHandModel",
+    "IKConfig",
+    "IKResult",
     "Side",
     "allegro_urdf_path",
     "glove_limits",

@@ -1,9 +1,68 @@
-"""The paper's learned models and their input pipeline (torch; imported lazily).
+"""The paper's learned models, their input pipeline, and the one training function (torch).
 
-The pipeline (sliding windows, min-max scaling) is here; the networks and the one training
-function come with the learned-models issue.
+>>> from models import EncoderPredictor, KinRegressor, MappingNet, StackingEnsemble
+>>> from models import Preset, preset_config, fit_paper_pipeline
+
+The pipeline (sliding windows, the min-max scaler) is in ``models.pipeline``; every network is
+trained by ``models.training.train``; checkpoints (safetensors + JSON) by
+``models.checkpoint``. See ``docs/models.md``.
 """
 
+from models.checkpoint import load_checkpoint, save_checkpoint
+from models.encoder import (
+    EncoderConfig,
+    EncoderNet,
+    EncoderPredictor,
+    MultiHeadSelfAttention,
+    NormPlacement,
+    Pooling,
+    fill_missing,
+)
+from models.ensemble import StackingEnsemble
+from models.kin import KinConfig, KinRegressor
+from models.mapping import (
+    Activation,
+    MappingConfig,
+    MappingNet,
+    MappingScore,
+    RidgeMapping,
+    compare_mappings,
+)
+from models.paper import PaperPipeline, fit_paper_pipeline
 from models.pipeline import MinMaxScaler, sliding_windows
+from models.presets import ModelKind, Preset, preset_config
+from models.training import Device, ScalingMode, TrainConfig, TrainData, TrainResult, train
 
-__all__ = ["MinMaxScaler", "sliding_windows"]
+__all__ = [
+    "Activation",
+    "Device",
+    "EncoderConfig",
+    "EncoderNet",
+    "EncoderPredictor",
+    "KinConfig",
+    "KinRegressor",
+    "MappingConfig",
+    "MappingNet",
+    "MappingScore",
+    "MinMaxScaler",
+    "ModelKind",
+    "MultiHeadSelfAttention",
+    "NormPlacement",
+    "PaperPipeline",
+    "Pooling",
+    "Preset",
+    "RidgeMapping",
+    "ScalingMode",
+    "StackingEnsemble",
+    "TrainConfig",
+    "TrainData",
+    "TrainResult",
+    "compare_mappings",
+    "fill_missing",
+    "fit_paper_pipeline",
+    "load_checkpoint",
+    "preset_config",
+    "save_checkpoint",
+    "sliding_windows",
+    "train",
+]

@@ -1,0 +1,151 @@
+#!/usr/bin/env python
+"""Per-step latency of the paper's learned models, as a control loop sees them.
+
+Batch 1, one torch thread, one frame per call:
+
+* ``EncoderPredictor.step`` for r = 10 (visual) and r = 20 (kinaesthetic), the paper's
+  architecture (4 blocks, 4 heads of 256, ff 4, head 128);
+* the same network's forward pass alone, three ways: the inference plan ``step`` uses, the
+  module-by-module path, and the module path with attention computed in its standard
+  (unfolded, 4·256-wide) form — what the folding and the plan buy;
+* ``KinRegressor.predict_one`` (16 joints → ψ_kin);
+* the whole paper pipeline per frame (Algorithm 1): KinRegressor on one q_arh, the two encoder
+  steps and the stacking ensemble;
+* ``predict_series`` throughput (frames/s, batched).
+
+The paper quotes 10.1–35.5 ms per prediction; the aim here is under 1 ms per frame. Latency
+does not depend on the weights' values, so the models are fitted for a few epochs on synthetic
+signals only so that they can be called.
+
+Run: ``.venv/bin/python benchmarks/bench_models.py [--steps 5000]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import torch  # noqa: E402
+
+from estimators import Series  # noqa: E402
+from models import (  # noqa: E402
+    EncoderPredictor,
+    Preset,
+    TrainConfig,
+    fit_paper_pipeline,
+)
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def timed(fn, args_list, warmup: int) -> tuple[float, float]:
+    """p50 and p99 of one call (µs) over ``args_list`` after ``warmup`` calls."""
+    for a in args_list[:warmup]:
+        fn(*a)
+    ts = np.empty(len(args_list))
+    clock = time.perf_counter
+    for i, a in enumerate(args_list):
+        t0 = clock()
+        fn(*a)
+        ts[i] = clock() - t0
+    ts *= 1e6
+    return float(np.percentile(ts, 50)), float(np.percentile(ts, 99))
+
+
+def psi_stream(n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 30
+    return 0.6 * np.sin(0.7 * t) + 0.2 * np.sin(2.3 * t + 1) + 0.01 * rng.standard_normal(n)
+
+
+def fake_sessions(n_sessions: int, n: int, seed: int) -> list[SimpleNamespace]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n_sessions):
+        t = np.arange(n) / 30
+        q = 0.4 + 0.3 * np.sin(t[:, None] * rng.uniform(0.5, 2, 16) + rng.uniform(0, 6, 16))
+        psi = q[:, 0] - q[:, 5]
+        out.append(SimpleNamespace(t=t, psi=psi, psi_vis=psi + 0.01 * rng.standard_normal(n),
+                                   q_arh=q, name=f"bench{i}"))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--steps", type=int, default=5000, help="timed calls per row")
+    ap.add_argument("--warmup", type=int, default=300, help="untimed calls first")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    n = args.steps + args.warmup
+    fit_cfg = TrainConfig(epochs=2, batch_size=128, lr=1e-3, threads=1, progress=False)
+    rows: list[tuple[str, str, str, str]] = []
+
+    z = psi_stream(n, 0)
+    ser = Series(np.arange(n) / 30, z, ("vis",), z)
+    for r in (10, 20):
+        enc = EncoderPredictor(r, 1, train_config=fit_cfg).fit([Series(ser.t[:2000], z[:2000], ("vis",), z[:2000])])
+        enc.reset()
+        p50, p99 = timed(enc.step, [(v,) for v in z], args.warmup)
+        rows.append((f"EncoderPredictor.step r={r}", f"{p50:.0f}", f"{p99:.0f}", "ring buffer + one forward"))
+        net = enc.net_
+        x = torch.from_numpy(enc.x_scaler_.transform(z[:r]).astype(np.float32)).view(1, r, 1)
+        calls = [(x,)] * min(n, 2000 + args.warmup)
+        with torch.inference_mode():
+            p50, p99 = timed(net, calls, args.warmup)
+            rows.append((f"  forward, inference plan r={r}", f"{p50:.0f}", f"{p99:.0f}", "what step runs"))
+            p50, p99 = timed(net.forward_modules, calls, args.warmup)
+            rows.append((f"  forward, module by module r={r}", f"{p50:.0f}", f"{p99:.0f}", "training path"))
+        t0 = time.perf_counter()
+        enc.predict_series(ser)
+        fps = len(ser) / (time.perf_counter() - t0)
+        rows.append((f"  predict_series r={r}", "-", "-", f"{fps:,.0f} frames/s (batched)"))
+        for b in net.blocks:
+            b.attn.folded = False  # standard attention: q, k, v of width 4·256, module path
+        with torch.inference_mode():
+            p50, p99 = timed(net.forward_modules, calls, args.warmup)
+        rows.append((f"  forward, unfolded attention r={r}", f"{p50:.0f}", f"{p99:.0f}", "q/k/v 1→1024"))
+        t0 = time.perf_counter()
+        enc.predict_series(ser)
+        fps = len(ser) / (time.perf_counter() - t0)
+        rows.append((f"  predict_series, unfolded r={r}", "-", "-", f"{fps:,.0f} frames/s (batched)"))
+        for b in net.blocks:
+            b.attn.folded = True
+
+    sessions = fake_sessions(3, 400, 1)
+    pipe = fit_paper_pipeline(sessions[:2], sessions[2:], Preset.QUICK, progress=False)
+    test = fake_sessions(1, n, 2)[0]
+    p50, p99 = timed(pipe.kin.predict_one, [(q,) for q in test.q_arh], args.warmup)
+    rows.append(("KinRegressor.predict_one", f"{p50:.0f}", f"{p99:.0f}", "16 → 64 → 64 → 1"))
+    pipe.reset()
+    p50, p99 = timed(pipe.step, list(zip(test.psi_vis, test.q_arh)), args.warmup)
+    rows.append(("Paper pipeline per frame", f"{p50:.0f}", f"{p99:.0f}", "kin + 2 encoders + stacking"))
+
+    print(f"CPU: {cpu_name()} ({os.cpu_count()} logical cores); torch {torch.__version__},"
+          f" {torch.get_num_threads()} thread; batch 1; {args.steps} timed calls per row")
+    w = max(len(r[0]) for r in rows)
+    print(f"{'model':<{w}}  {'p50 µs':>8}  {'p99 µs':>8}  note")
+    for name, a, b, note in rows:
+        print(f"{name:<{w}}  {a:>8}  {b:>8}  {note}")
+    print("paper: 10.1–35.5 ms per prediction; target here: < 1000 µs per frame")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,190 @@
+"""What the project's networks share: parameters, weight initialisation, fitting through
+:func:`models.training.train`, and the registry that checkpoints use.
+
+A *network model* (``MappingNet``, ``KinRegressor``, ``EncoderPredictor``) follows
+scikit-learn's conventions: ``__init__`` only stores its parameters (the architecture config and
+the training schedule), ``fit`` learns and returns ``self``, learned attributes end in ``_``
+(``net_`` — the ``torch.nn.Module``, ``x_scaler_``/``y_scaler_`` — the min-max scalers fitted on
+its training data, ``train_result_``). ``get_params()`` returns the JSON-able parameters that
+fix the architecture: they are what a checkpoint stores and compares.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import fields, is_dataclass
+from typing import Any, ClassVar
+
+import torch
+from torch import nn
+
+from models.pipeline import MinMaxScaler
+from models.presets import ModelKind, Preset, preset_config
+from models.training import TrainConfig, TrainData, TrainResult, train
+
+try:  # Python >= 3.11
+    from typing import Self
+except ImportError:  # pragma: no cover - Python 3.10
+    from typing_extensions import Self
+
+__all__ = [
+    "NetworkModel",
+    "config_from_dict",
+    "config_to_dict",
+    "glorot_uniform_",
+    "registered_architectures",
+]
+
+_REGISTRY: dict[str, type[NetworkModel]] = {}
+
+
+def registered_architectures() -> dict[str, type[NetworkModel]]:
+    """Architecture name → class, for every network model a checkpoint may hold."""
+    return dict(_REGISTRY)
+
+
+def glorot_uniform_(
+    w: torch.Tensor, fan_in: int, fan_out: int, generator: torch.Generator | None
+) -> torch.Tensor:
+    """Keras' default kernel initialiser: U(−a, a), a = √(6 / (fan_in + fan_out)), in place."""
+    a = math.sqrt(6.0 / (fan_in + fan_out))
+    with torch.no_grad():
+        return w.uniform_(-a, a, generator=generator)
+
+
+def init_linear_(layer: nn.Linear, generator: torch.Generator | None) -> None:
+    """Glorot-uniform weight and zero bias (Keras' ``Dense`` defaults), in place."""
+    glorot_uniform_(layer.weight, layer.in_features, layer.out_features, generator)
+    if layer.bias is not None:
+        with torch.no_grad():
+            layer.bias.zero_()
+
+
+def config_to_dict(cfg: Any) -> dict[str, Any]:
+    """A frozen config dataclass as JSON-able values (enums → values, tuples → lists)."""
+
+    def conv(v: Any) -> Any:
+        if isinstance(v, enum.Enum):
+            return v.value
+        if is_dataclass(v) and not isinstance(v, type):
+            return config_to_dict(v)
+        if isinstance(v, (tuple, list)):
+            return [conv(a) for a in v]
+        return v
+
+    return {f.name: conv(getattr(cfg, f.name)) for f in fields(cfg)}
+
+
+def config_from_dict(cls: type, d: Mapping[str, Any]) -> Any:
+    """Rebuild a config dataclass from :func:`config_to_dict`'s output.
+
+    The class's ``__post_init__`` turns values back into enums and tuples.
+
+    Raises
+    ------
+    ValueError
+        If ``d`` holds a field the class does not have (a config of another version).
+    """
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(
+            f"{cls.__name__} has no field(s) {unknown}; its fields are {sorted(names)}"
+        )
+    return cls(**dict(d))
+
+
+class NetworkModel:
+    """Base of the project's torch models (see the module docstring).
+
+    Subclasses set ``arch`` (the name a checkpoint records) and ``kind`` (for the presets) and
+    implement ``get_params``, ``_build_net`` and ``_from_params``.
+    """
+
+    arch: ClassVar[str] = ""
+    kind: ClassVar[ModelKind]
+
+    train_config: TrainConfig | None
+    net_: nn.Module | None = None
+    x_scaler_: MinMaxScaler | None = None
+    y_scaler_: MinMaxScaler | None = None
+    train_result_: TrainResult | None = None
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.arch:
+            _REGISTRY[cls.arch] = cls
+
+    # -- to implement ------------------------------------------------------------------------
+    def get_params(self) -> dict[str, Any]:
+        """The JSON-able parameters that fix the architecture (what checkpoints compare)."""
+        raise NotImplementedError
+
+    @classmethod
+    def _from_params(cls, params: Mapping[str, Any]) -> Self:
+        """A new, unfitted model from ``get_params()``'s output."""
+        raise NotImplementedError
+
+    def _build_net(self, generator: torch.Generator | None) -> nn.Module:
+        """A freshly initialised ``nn.Module`` (weights drawn from ``generator``)."""
+        raise NotImplementedError
+
+    # -- shared ------------------------------------------------------------------------------
+    def resolved_train_config(self) -> TrainConfig:
+        """The schedule ``fit`` uses: ``train_config``, or the ``standard`` preset's."""
+        return self.train_config or preset_config(Preset.STANDARD, self.kind)
+
+    def new_net(self, seed: int | None = None) -> nn.Module:
+        """A freshly initialised network, its weights drawn from ``torch.Generator(seed)``.
+
+        Built inside ``torch.random.fork_rng``: torch's layer constructors draw a default
+        initialisation from the global generator before ours overwrites it, and the caller's
+        global random state must not change.
+        """
+        with torch.random.fork_rng(devices=[]):
+            gen = None if seed is None else torch.Generator().manual_seed(int(seed))
+            return self._build_net(gen)
+
+    def _fit_net(self, data: TrainData) -> None:
+        """Build the network from the seed, train it, keep it and its scalers."""
+        cfg = self.resolved_train_config()
+        net = self.new_net(cfg.seed)
+        result = train(net, data, cfg, label=getattr(self, "name", self.arch))
+        self.net_ = net.eval()
+        self.x_scaler_, self.y_scaler_ = result.x_scaler, result.y_scaler
+        self.train_result_ = result
+
+    @property
+    def is_fitted(self) -> bool:
+        return self.net_ is not None and self.x_scaler_ is not None
+
+    def _check_net(self) -> nn.Module:
+        if self.net_ is None or self.x_scaler_ is None or self.y_scaler_ is None:
+            raise RuntimeError(
+                f"{type(self).__name__} is not fitted yet: call fit(...) or load a checkpoint"
+            )
+        return self.net_
+
+    @property
+    def n_params(self) -> int:
+        """Number of trainable parameters of the network."""
+        net = self.net_ if self.net_ is not None else self.new_net(0)
+        return int(sum(p.numel() for p in net.parameters()))
+
+    def save(self, path: Any) -> Any:
+        """Write a checkpoint (see ``models.checkpoint.save_checkpoint``)."""
+        from models.checkpoint import save_checkpoint
+
+        return save_checkpoint(self, path)
+
+    @classmethod
+    def load(cls, path: Any) -> Self:
+        """Read a checkpoint of this class (``ValueError`` if it holds another)."""
+        from models.checkpoint import load_checkpoint
+
+        return load_checkpoint(path, expect=cls)  # type: ignore[return-value]
+
+    def _after_load(self) -> None:  # noqa: B027
+        """Hook run once weights and scalers are restored (e.g. reset per-session state)."""

@@ -1,0 +1,691 @@
+"""The paper's "attention-based convolutional encoder": ψ[n + m] from the last r values of ψ.
+
+The paper (section 1.3, Fig. 5) follows the Keras example "Timeseries classification with a
+Transformer model" (keras-io, ``timeseries_classification_transformer.py``), turned from
+classification into regression: ``num_blocks`` encoder blocks — multi-head self-attention
+(``num_heads`` = 4 heads of ``key_dim`` = 256), then a feed-forward part of two kernel-size-1
+convolutions (``ff_dim`` = 4 filters, then back to C), each with dropout, a layer norm and a
+residual connection — then global average pooling, an MLP head (128 ReLU units, dropout) and a
+linear output of one value. Keras' initialisers are kept (Glorot-uniform kernels, zero biases)
+and so are the parameter counts (7169 per attention layer for C = 1, as in the example's
+summary).
+
+Two versions of that example exist, and both are here as configuration:
+
+``NormPlacement.PRE`` (the example's original 2021 version)
+    ``h = x + Dropout(MHA(LN(x)))``; ``out = h + Conv(Dropout(ReLU(Conv(LN(h)))))``.
+``NormPlacement.POST`` (the later version)
+    ``h = x + LN(Dropout(MHA(x)))``; ``out = h + LN(Conv(Dropout(ReLU(Conv(h)))))``.
+
+and for the pooling of the (B, T, C) output of the blocks:
+
+``Pooling.CHANNELS`` — Keras ``GlobalAveragePooling1D(data_format="channels_first")``
+    That layer reads its input as (batch, channels, steps) and averages the *last* axis; on the
+    blocks' (B, T, C) tensor the last axis is C, so it averages over the channels and keeps
+    the time axis: (B, T, C) → (B, T). With a univariate ψ (C = 1) the head sees the whole
+    r-vector. This is what the 2021 example does (its summary shows the pooling's output as
+    ``(None, 500)``, the sequence length).
+``Pooling.TIME`` — Keras ``GlobalAveragePooling1D(data_format="channels_last")`` (the default)
+    Averages over T: (B, T, C) → (B, C). With C = 1 the head sees one number per window, the
+    window's mean (shifted by a learned constant, see below), so it cannot tell a rising ψ from
+    a falling one: it learns a lagged, smoothed ψ and stops improving.
+
+The default, and the ``paper`` preset's choice, is ``PRE`` + ``CHANNELS``: the example's
+original version, and the pooling that learns.
+
+A fact worth knowing about this architecture on a univariate input (C = 1): Keras'
+``LayerNormalization`` (and ``torch.nn.LayerNorm(C)``) normalises over the channel axis, and over
+a single channel x − mean(x) = 0, so every layer norm outputs its bias β whatever its input. In
+``PRE`` the attention and the feed-forward part then see a constant, and each block adds a
+learned constant to its input; in ``POST`` the layer norm replaces the sub-layer's output by β,
+with the same effect. With C = 1 the four blocks therefore reduce, exactly, to ``x + c``: the
+network is an MLP on the (shifted) window. The blocks are computed in full all the same (they
+carry the paper's parameters, and with C > 1 they are not degenerate); a test checks the
+identity.
+
+Attention is computed exactly, but in a folded form that costs O(T²·C) per head instead of
+O(T²·key_dim) when C < key_dim (see :class:`MultiHeadSelfAttention`); this and the inference
+plan of :class:`EncoderNet` (no approximation in either) are what keep one step well under a
+millisecond and training within the ``standard`` budget.
+
+Missing observations (NaN) in the input: each missing frame takes the last finite observation
+before it (forward fill); frames before the session's first finite observation (and before the
+session's start, while fewer than r frames have been seen) take that first finite
+observation — it is in the window already, so nothing from the future is used. Until a first
+finite observation arrives the prediction is NaN (these frames are never scored, DESIGN.md).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import ArrayLike, NDArray
+from torch import nn
+
+from estimators.interface import BasePredictor, Series
+from models.base import NetworkModel, config_from_dict, config_to_dict, glorot_uniform_, init_linear_
+from models.pipeline import sliding_windows
+from models.presets import ModelKind
+from models.training import ScalingMode, TrainData
+
+__all__ = [
+    "EncoderConfig",
+    "EncoderNet",
+    "EncoderPredictor",
+    "MultiHeadSelfAttention",
+    "NormPlacement",
+    "PointwiseConv1d",
+    "Pooling",
+    "fill_missing",
+]
+
+
+class NormPlacement(str, enum.Enum):
+    """Where each block's layer norms sit (see the module docstring)."""
+
+    PRE = "pre"  # LN → sub-layer → dropout → + residual (keras-io example, original 2021)
+    POST = "post"  # sub-layer → dropout → LN → + residual (the example's later version)
+
+
+class Pooling(str, enum.Enum):
+    """Which axis of the blocks' (B, T, C) output the global average pooling removes."""
+
+    CHANNELS = "channels"  # mean over C → (B, T); Keras data_format="channels_first"
+    TIME = "time"  # mean over T → (B, C); Keras data_format="channels_last"
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Architecture of the encoder (defaults: the Keras example's hyperparameters)."""
+
+    key_dim: int = 256  # size of each attention head (Keras key_dim / the example's head_size)
+    num_heads: int = 4  # attention heads
+    ff_dim: int = 4  # filters of the first kernel-size-1 convolution of the feed-forward part
+    num_blocks: int = 4  # encoder blocks
+    mlp_units: tuple[int, ...] = (128,)  # hidden ReLU layers of the head
+    dropout: float = 0.25  # dropout in the blocks (attention probabilities, both sub-layers)
+    mlp_dropout: float = 0.4  # dropout after each hidden layer of the head
+    norm: NormPlacement = NormPlacement.PRE  # the 2021 example (see the module docstring)
+    pooling: Pooling = Pooling.CHANNELS  # keeps the r-vector for the head; TIME stops learning
+    ln_eps: float = 1e-6  # layer-norm epsilon (Keras example)
+    channels: int = 1  # C, input channels; 1 for one stream of ψ
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "norm", NormPlacement(self.norm))
+        object.__setattr__(self, "pooling", Pooling(self.pooling))
+        object.__setattr__(self, "mlp_units", tuple(int(u) for u in self.mlp_units))
+        for name in ("key_dim", "num_heads", "ff_dim", "channels"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"EncoderConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_blocks < 0 or any(u < 1 for u in self.mlp_units):
+            raise ValueError("EncoderConfig: num_blocks must be >= 0 and every mlp unit >= 1")
+        for name in ("dropout", "mlp_dropout"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ValueError(f"EncoderConfig.{name} must be in [0, 1), got {getattr(self, name)}")
+
+
+# -- building blocks ---------------------------------------------------------------------------
+class PointwiseConv1d(nn.Module):
+    """A kernel-size-1 convolution over time, applied to (B, T, C) tensors without transposing.
+
+    A convolution of kernel size 1 is the same linear map at every time step, so it is one
+    ``F.linear`` over the last axis. ``weight`` has shape (out, in): the weight of the
+    equivalent ``nn.Conv1d(in, out, kernel_size=1)`` without its trailing kernel axis of 1.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(out_channels, in_channels))
+        self.bias = nn.Parameter(torch.zeros(out_channels))
+
+    def reset_parameters(self, generator: torch.Generator | None) -> None:
+        out_c, in_c = self.weight.shape
+        glorot_uniform_(self.weight, in_c, out_c, generator)  # Keras Conv1D: fans in·k, out·k
+        with torch.no_grad():
+            self.bias.zero_()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.linear(x, self.weight, self.bias)  # (B, T, in) -> (B, T, out)
+
+
+class MultiHeadSelfAttention(nn.Module):
+    """Keras ``MultiHeadAttention(num_heads=H, key_dim=D)(x, x)``, with explicit projections.
+
+    Parameters ``q``, ``k``, ``v`` (C → H·D, with bias) and ``o`` (H·D → C, with bias) are the
+    four projections of Keras' layer. The result is softmax(q kᵀ / √D) v per head, projected
+    back to C; dropout (rate ``dropout``) acts on the attention probabilities, as in Keras.
+
+    Two exact ways to compute it:
+
+    * standard (``folded=False``): project to (B, H, T, D), scores q kᵀ/√D, softmax over the
+      keys, weighted values, output projection.
+    * folded (the default when C < D): per head, with W the (D, C) projection matrices,
+      qᵢ·kⱼ = xᵢᵀ(W_qᵀW_k)xⱼ + (W_kᵀb_q)·xⱼ + [terms in i alone], and the terms in i alone
+      cancel in the softmax over j; the output Σⱼ pᵢⱼ W_o(W_v xⱼ + b_v) folds W_oW_v into a
+      C×C matrix and W_o b_v into a C-vector. Everything is then C×C instead of D long: a
+      univariate input costs O(T²) per head instead of O(T²·256). Same function, same
+      gradients; only the rounding differs.
+    """
+
+    def __init__(
+        self, channels: int, num_heads: int, key_dim: int, dropout: float = 0.0,
+        folded: bool | None = None,
+    ) -> None:
+        super().__init__()
+        self.channels, self.num_heads, self.key_dim = channels, num_heads, key_dim
+        self.dropout = float(dropout)
+        self.folded = (channels < key_dim) if folded is None else bool(folded)
+        self.q = nn.Linear(channels, num_heads * key_dim)
+        self.k = nn.Linear(channels, num_heads * key_dim)
+        self.v = nn.Linear(channels, num_heads * key_dim)
+        self.o = nn.Linear(num_heads * key_dim, channels)
+
+    def reset_parameters(self, generator: torch.Generator | None) -> None:
+        # Keras EinsumDense kernels (C, H, D) and (H, D, C): Glorot fans C and H·D; zero biases
+        for lin in (self.q, self.k, self.v, self.o):
+            init_linear_(lin, generator)
+
+    def folded_mats(self) -> tuple[torch.Tensor, ...]:
+        """(A, u, M, c, const) of the folded form (class docstring), from the current weights.
+
+        Shapes: A (H, C, C), u (H, C), M (H, C, C), c (H, C), const = Σ_h c_h + b_o (C,).
+        """
+        H, D, C = self.num_heads, self.key_dim, self.channels
+        scale = 1.0 / math.sqrt(D)
+        wq = self.q.weight.view(H, D, C)  # (H·D, C) -> (H, D, C)
+        wk = self.k.weight.view(H, D, C)  # (H, D, C)
+        wv = self.v.weight.view(H, D, C)  # (H, D, C)
+        bq = self.q.bias.view(H, D)  # (H, D)
+        bv = self.v.bias.view(H, D)  # (H, D)
+        wo = self.o.weight.view(C, H, D)  # (C, H·D) -> (C, H, D)
+        a = torch.einsum("hdc,hde->hce", wq, wk) * scale  # (H, C, C): xᵢᵀ A xⱼ
+        u = torch.einsum("hdc,hd->hc", wk, bq) * scale  # (H, C): the term in xⱼ alone
+        m = torch.einsum("hdc,ehd->hce", wv, wo)  # (H, C, C): value, then output projection
+        c = torch.einsum("hd,ehd->he", bv, wo)  # (H, C): value bias through the output
+        const = c.sum(dim=0) + self.o.bias  # (C,): bias part when attention rows sum to 1
+        return a, u, m, c, const
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        B, T, C = x.shape  # (B, T, C)
+        H, D = self.num_heads, self.key_dim
+        drop = self.training and self.dropout > 0
+        if not self.folded:
+            q = self.q(x).view(B, T, H, D).transpose(1, 2)  # (B, T, H·D) -> (B, H, T, D)
+            k = self.k(x).view(B, T, H, D).transpose(1, 2)  # (B, H, T, D)
+            v = self.v(x).view(B, T, H, D).transpose(1, 2)  # (B, H, T, D)
+            s = (q @ k.transpose(-1, -2)) / math.sqrt(D)  # (B, H, T, T)
+            p = torch.softmax(s, dim=-1)  # (B, H, T, T), softmax over the keys j
+            if drop:
+                p = F.dropout(p, self.dropout, True)
+            y = (p @ v).transpose(1, 2).reshape(B, T, H * D)  # (B, H, T, D) -> (B, T, H·D)
+            return self.o(y)  # (B, T, C)
+        a, u, m, c, const = self.folded_mats()
+        if C == 1:
+            return self._attend_univariate(x, a, u, m, c, const)
+        xh = x.unsqueeze(1)  # (B, 1, T, C)
+        s = (xh @ a) @ xh.transpose(-1, -2)  # (B, H, T, C) @ (B, 1, C, T) -> (B, H, T, T)
+        s = s + (x @ u.T).transpose(1, 2).unsqueeze(2)  # (B, T, H) -> (B, H, 1, T): term in xⱼ
+        p = torch.softmax(s, dim=-1)  # (B, H, T, T)
+        if drop:
+            p = F.dropout(p, self.dropout, True)
+        y = ((p @ xh) @ m).sum(dim=1)  # (B, H, T, C) @ (H, C, C) -> sum over heads (B, T, C)
+        w = p.sum(dim=-1).transpose(1, 2)  # (B, H, T) -> (B, T, H): row sums (1 without dropout)
+        return y + w @ c + self.o.bias  # (B, T, C)
+
+    def _attend_univariate(
+        self, x: torch.Tensor, a: torch.Tensor, u: torch.Tensor, m: torch.Tensor,
+        c: torch.Tensor, const: torch.Tensor,
+    ) -> torch.Tensor:
+        """The folded form for C = 1, where every C×C matrix is a number per head."""
+        B, T, _ = x.shape  # (B, T, 1)
+        H = self.num_heads
+        ti = x.view(B, 1, T, 1)  # query positions i
+        tj = x.view(B, 1, 1, T)  # key positions j
+        s = (ti * a.view(H, 1, 1) + u.view(H, 1, 1)) * tj  # sᵢⱼ = xⱼ (a xᵢ + u): (B, H, T, T)
+        p = torch.softmax(s, dim=-1)  # (B, H, T, T)
+        if self.training and self.dropout > 0:
+            p = F.dropout(p, self.dropout, True)
+            y = ((p * tj).sum(dim=-1) * m.view(1, H, 1)).sum(dim=1)  # Σ_h m_h Σ_j pᵢⱼ xⱼ: (B, T)
+            rows = (p.sum(dim=-1) * c.view(1, H, 1)).sum(dim=1)  # Σ_h c_h Σ_j pᵢⱼ: (B, T)
+            return (y + rows).unsqueeze(-1) + self.o.bias  # (B, T, 1)
+        w = (p * m.view(1, H, 1, 1)).sum(dim=1)  # heads folded into the weights: (B, T, T)
+        return torch.baddbmm(const.view(1, 1, 1), w, x)  # (B, T, T) @ (B, T, 1) -> (B, T, 1)
+
+
+class EncoderBlock(nn.Module):
+    """One block of the Keras example (``transformer_encoder``), in either norm placement."""
+
+    def __init__(self, cfg: EncoderConfig) -> None:
+        super().__init__()
+        C = cfg.channels
+        self.pre = cfg.norm is NormPlacement.PRE
+        self.norm1 = nn.LayerNorm(C, eps=cfg.ln_eps)
+        self.attn = MultiHeadSelfAttention(C, cfg.num_heads, cfg.key_dim, cfg.dropout)
+        self.drop1 = nn.Dropout(cfg.dropout)
+        self.norm2 = nn.LayerNorm(C, eps=cfg.ln_eps)
+        self.ff1 = PointwiseConv1d(C, cfg.ff_dim)
+        self.drop2 = nn.Dropout(cfg.dropout)
+        self.ff2 = PointwiseConv1d(cfg.ff_dim, C)
+
+    def reset_parameters(self, generator: torch.Generator | None) -> None:
+        self.norm1.reset_parameters()  # γ = 1, β = 0 (Keras)
+        self.norm2.reset_parameters()
+        self.attn.reset_parameters(generator)
+        self.ff1.reset_parameters(generator)
+        self.ff2.reset_parameters(generator)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, T, C) -> (B, T, C)
+        if self.pre:
+            h = x + self.drop1(self.attn(self.norm1(x)))  # (B, T, C)
+            f = self.ff2(self.drop2(F.relu(self.ff1(self.norm2(h)))))  # (B, T, ff) -> (B, T, C)
+        else:
+            h = x + self.norm1(self.drop1(self.attn(x)))  # (B, T, C)
+            f = self.norm2(self.ff2(self.drop2(F.relu(self.ff1(h)))))  # (B, T, ff) -> (B, T, C)
+        return h + f
+
+
+class EncoderNet(nn.Module):
+    """The whole network: (B, T, C) scaled windows → (B, 1) scaled ψ[n + m].
+
+    Parameters
+    ----------
+    window : int
+        T, the window length r (the head's input size under ``Pooling.CHANNELS``).
+    config : EncoderConfig
+    generator : torch.Generator, optional
+        Source of the initial weights (Keras initialisers).
+
+    Notes
+    -----
+    In training (and whenever autograd is on) the modules run one by one. In eval mode
+    without autograd a univariate net (C = 1, folded attention) runs a flat *inference plan*
+    instead: the same operations on tensors gathered
+    once (the folded attention matrices included), because at batch 1 calling ~50 modules and
+    fetching their parameters costs more than the arithmetic. The plan is rebuilt whenever a
+    parameter changes (its version counter or storage) and on ``train()``/``eval()``,
+    ``load_state_dict`` and ``.to()``; a test checks it against the module path.
+    """
+
+    def __init__(
+        self, window: int, config: EncoderConfig | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        cfg = config or EncoderConfig()
+        self.window, self.config = int(window), cfg
+        self.blocks = nn.ModuleList([EncoderBlock(cfg) for _ in range(cfg.num_blocks)])
+        width = self.window if cfg.pooling is Pooling.CHANNELS else cfg.channels
+        hidden: list[nn.Linear] = []
+        for units in cfg.mlp_units:  # Dense(units, relu) + Dropout(mlp_dropout)
+            hidden.append(nn.Linear(width, units))
+            width = units
+        self.hidden = nn.ModuleList(hidden)
+        self.head_dropout = nn.Dropout(cfg.mlp_dropout)
+        self.out = nn.Linear(width, 1)  # linear output: regression
+        self._plan: tuple[tuple[torch.Tensor, ...], tuple[int, ...], tuple[Any, ...]] | None = None
+        self.reset_parameters(generator)
+
+    def reset_parameters(self, generator: torch.Generator | None) -> None:
+        for b in self.blocks:
+            b.reset_parameters(generator)
+        for layer in (*self.hidden, self.out):
+            init_linear_(layer, generator)
+        self._plan = None
+
+    # -- module path ---------------------------------------------------------------------------
+    def pool(self, x: torch.Tensor) -> torch.Tensor:
+        """Global average pooling of the blocks' output (see ``Pooling``)."""
+        if self.config.pooling is Pooling.CHANNELS:
+            return x.mean(dim=2)  # (B, T, C) -> (B, T): over the channels
+        return x.mean(dim=1)  # (B, T, C) -> (B, C): over time
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        """The encoder blocks alone, (B, T, C) → (B, T, C), module by module."""
+        for b in self.blocks:
+            x = b(x)  # (B, T, C)
+        return x
+
+    def forward_modules(self, x: torch.Tensor) -> torch.Tensor:
+        """The forward pass module by module (always used in training)."""
+        x = self.pool(self.encode(x))  # (B, T) or (B, C)
+        for lin in self.hidden:
+            x = self.head_dropout(F.relu(lin(x)))  # (B, units)
+        return self.out(x)  # (B, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if (
+            self.training
+            or torch.is_grad_enabled()  # gradients must reach the parameters: modules
+            or self.config.channels != 1
+            or not self._plannable()
+        ):
+            return self.forward_modules(x)
+        return self._forward_plan(x, self._get_plan())
+
+    # -- inference plan (eval, C = 1) ----------------------------------------------------------
+    def _plannable(self) -> bool:
+        return all(b.attn.folded for b in self.blocks)
+
+    def train(self, mode: bool = True) -> EncoderNet:
+        self._plan = None
+        return super().train(mode)
+
+    def _apply(self, fn: Any, *args: Any, **kwargs: Any) -> EncoderNet:
+        self._plan = None
+        return super()._apply(fn, *args, **kwargs)
+
+    def _load_from_state_dict(self, *args: Any, **kwargs: Any) -> None:
+        self._plan = None
+        super()._load_from_state_dict(*args, **kwargs)
+
+    def _get_plan(self) -> tuple[Any, ...]:
+        plan = self._plan
+        if plan is not None:
+            params, versions, steps = plan
+            if all(p._version == v for p, v in zip(params, versions)):
+                return steps
+        params = tuple(self.parameters())
+        with torch.no_grad():
+            blocks = []
+            for b in self.blocks:
+                H = b.attn.num_heads
+                a, u, m, _, const = b.attn.folded_mats()  # (H,1,1), (H,1), (H,1,1), (1,)
+                blocks.append((
+                    b.norm1.weight.detach(), b.norm1.bias.detach(), b.norm1.eps,
+                    # (H, 1, 1), (H, 1, 1), (1, H, 1, 1): broadcast over (B, H, T, T)
+                    a.reshape(H, 1, 1), u.reshape(H, 1, 1), m.reshape(1, H, 1, 1), const,
+                    b.norm2.weight.detach(), b.norm2.bias.detach(), b.norm2.eps,
+                    b.ff1.weight.detach().T.contiguous(), b.ff1.bias.detach(),  # (1, ff), (ff,)
+                    b.ff2.weight.detach().T.contiguous(), b.ff2.bias.detach(),  # (ff, 1), (1,)
+                ))
+            head = tuple((h.weight.detach().T.contiguous(), h.bias.detach()) for h in self.hidden)
+            out = (self.out.weight.detach().T.contiguous(), self.out.bias.detach())
+            steps = (tuple(blocks), head, out)
+        self._plan = (params, tuple(p._version for p in params), steps)
+        return steps
+
+    def _forward_plan(self, x: torch.Tensor, steps: tuple[Any, ...]) -> torch.Tensor:
+        """Eval forward for C = 1: the module path's operations, on gathered tensors.
+
+        The residual stream is kept as a (B·T, 1) matrix so that each kernel-size-1
+        convolution is a single ``addmm``; ``torch.layer_norm`` is called without the Python
+        wrapper of ``F.layer_norm``; pooling over one channel is a reshape (the mean of one
+        value is that value).
+        """
+        blocks, head, (wo, bo) = steps
+        B, T, _ = x.shape  # (B, T, 1)
+        pre = self.config.norm is NormPlacement.PRE
+        one = (1,)
+        ln = torch.layer_norm
+        x = x.reshape(B * T, 1)  # (B, T, 1) -> (B·T, 1)
+        for g1, b1, e1, a, u, m, const, g2, b2, e2, w1, c1, w2, c2 in blocks:
+            y = ln(x, one, g1, b1, e1, False) if pre else x  # attention input (B·T, 1)
+            # folded attention, C = 1, no dropout: sᵢⱼ = (a xᵢ + u) xⱼ per head
+            s = torch.addcmul(u, y.view(B, 1, T, 1), a) * y.view(B, 1, 1, T)  # (B, H, T, T)
+            p = torch.softmax(s, dim=-1)  # (B, H, T, T)
+            w = (p * m).sum(dim=1)  # Σ_h m_h pᵢⱼ: heads folded into the weights, (B, T, T)
+            att = torch.baddbmm(const.view(1, 1, 1), w, y.view(B, T, 1)).view(B * T, 1)  # (B·T, 1)
+            if pre:
+                h = x + att  # (B·T, 1)
+                f = torch.relu(torch.addmm(c1, ln(h, one, g2, b2, e2, False), w1))  # (B·T, ff)
+                x = torch.addmm(h, f, w2) + c2  # h + conv2(f): (B·T, 1)
+            else:
+                h = x + ln(att, one, g1, b1, e1, False)  # (B·T, 1)
+                f = torch.relu(torch.addmm(c1, h, w1))  # (B·T, ff)
+                x = h + ln(torch.addmm(c2, f, w2), one, g2, b2, e2, False)  # (B·T, 1)
+        if self.config.pooling is Pooling.CHANNELS:
+            x = x.view(B, T)  # mean over the one channel: (B·T, 1) -> (B, T)
+        else:
+            x = x.view(B, T).mean(dim=1, keepdim=True)  # mean over time: (B, 1)
+        for w, c in head:
+            x = torch.relu(torch.addmm(c, x, w))  # (B, units)
+        return torch.addmm(bo, x, wo)  # (B, 1)
+
+
+# -- missing data ------------------------------------------------------------------------------
+def fill_missing(z: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Forward-fill NaN; frames before the first finite value take that value.
+
+    Parameters
+    ----------
+    z : array_like, shape (N,)
+        Observations (NaN = missing).
+
+    Returns
+    -------
+    filled : ndarray, shape (N,)
+        ``z`` with each NaN replaced by the last finite value before it, and each frame before
+        the first finite value by that first value (all NaN if ``z`` has no finite value).
+    seen : ndarray of bool, shape (N,)
+        Whether a finite value was observed at or before each frame: where it is False the
+        filled value comes from the future and no prediction is made.
+    """
+    z = np.asarray(z, dtype=np.float64).reshape(-1)
+    ok = np.isfinite(z)
+    seen = np.cumsum(ok) > 0  # (N,)
+    if not ok.any():
+        return np.full_like(z, np.nan), seen
+    last = np.maximum.accumulate(np.where(ok, np.arange(z.size), -1))  # (N,) index of last finite
+    first = int(np.argmax(ok))
+    filled = z[np.where(last >= 0, last, first)]
+    return filled, seen
+
+
+# -- the predictor -----------------------------------------------------------------------------
+class EncoderPredictor(NetworkModel, BasePredictor):
+    """ψ̂[n + m] from the last r observations of one ψ stream, by the paper's encoder.
+
+    Parameters
+    ----------
+    window : int
+        r, frames per input window (paper: 10 for ψ_vis, 20 for ψ_kin).
+    lookahead : int
+        m, frames ahead (paper: 1).
+    config : EncoderConfig, optional
+        Architecture (default: the Keras example's; ``PRE`` + ``CHANNELS``).
+    train_config : TrainConfig, optional
+        Schedule (default: the ``standard`` preset's for encoders).
+    name : str
+        Name in reports.
+
+    Attributes
+    ----------
+    net_ : EncoderNet
+    x_scaler_ : MinMaxScaler
+        Scalar min-max scaler of ψ, fitted on the training inputs and targets (``y_scaler_`` is
+        the same object).
+    train_result_ : TrainResult
+
+    Notes
+    -----
+    ``fit`` trains on every window of r frames whose target ψ[n + m] (the series' reference
+    ``psi``, or the stream itself where a series has none) is finite and whose last frame has
+    seen a finite observation; missing inputs are filled as the module docstring says.
+    ``step`` keeps the last r (filled, scaled) observations in a ring buffer and runs one forward
+    pass under ``torch.inference_mode()``; ``predict_series`` runs the same windows in batches.
+    """
+
+    arch: ClassVar[str] = "EncoderPredictor"
+    kind: ClassVar[ModelKind] = ModelKind.ENCODER
+    n_streams: ClassVar[int] = 1
+    requires_fit: ClassVar[bool] = True
+    handles_missing: ClassVar[bool] = True
+    gives_variance: ClassVar[bool] = False
+
+    #: Windows per forward pass in ``predict_series``.
+    batch_size: ClassVar[int] = 4096
+
+    def __init__(
+        self,
+        window: int = 10,
+        lookahead: int = 1,
+        config: EncoderConfig | None = None,
+        train_config: Any = None,
+        name: str = "Encoder",
+    ) -> None:
+        if int(window) != window or window < 1:
+            raise ValueError(f"window r must be an integer >= 1, got {window!r}")
+        if int(lookahead) != lookahead or lookahead < 0:
+            raise ValueError(f"lookahead m must be an integer >= 0, got {lookahead!r}")
+        self.window = int(window)
+        self.lookahead = int(lookahead)
+        self.config = config or EncoderConfig()
+        self.train_config = train_config
+        self.name = name
+        self._buf = np.zeros(2 * self.window, dtype=np.float32)
+        self._pos = 0
+        self._seen = False
+        self._last = math.nan
+
+    # -- parameters / checkpoints --------------------------------------------------------------
+    def get_params(self) -> dict[str, Any]:
+        return {
+            "window": self.window,
+            "lookahead": self.lookahead,
+            "config": config_to_dict(self.config),
+        }
+
+    @classmethod
+    def _from_params(cls, params: Mapping[str, Any]) -> EncoderPredictor:
+        return cls(
+            window=params["window"],
+            lookahead=params["lookahead"],
+            config=config_from_dict(EncoderConfig, params["config"]),
+        )
+
+    def _build_net(self, generator: torch.Generator | None) -> EncoderNet:
+        return EncoderNet(self.window, self.config, generator)
+
+    def _after_load(self) -> None:
+        self._fitted = True
+        self._reset()
+
+    # -- training ------------------------------------------------------------------------------
+    def _windows(self, series: Sequence[Series]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Input windows (W, r) and targets (W,) of a list of series (unscaled, rad)."""
+        r, m = self.window, self.lookahead
+        xs, ys = [], []
+        for s in series:
+            z = s.z[:, 0]
+            target = s.psi if s.psi is not None else z
+            filled, seen = fill_missing(z)
+            w, _ = sliding_windows(filled, r, m)  # (W, r), window ending at n = s + r - 1
+            _, t = sliding_windows(target, r, m)  # (W,): target[n + m]
+            seen_end = seen[r - 1 : r - 1 + w.shape[0]]  # (W,): a finite observation by n
+            ok = seen_end & np.isfinite(t)
+            xs.append(w[ok])
+            ys.append(t[ok])
+        if not xs:
+            return np.empty((0, r)), np.empty(0)
+        return np.concatenate(xs), np.concatenate(ys)
+
+    def _fit(self, train: list[Series], val: list[Series] | None) -> None:
+        x, y = self._windows(train)
+        if x.shape[0] == 0:
+            raise ValueError(
+                f"{self.name}: no training window (each needs {self.window} + {self.lookahead}"
+                " frames, a finite target and an observation before its end)"
+            )
+        xv = yv = None
+        if val:
+            xv, yv = self._windows(val)
+            if xv.shape[0] == 0:
+                xv = yv = None
+        data = TrainData(
+            x[..., None],  # (W, r) -> (W, r, 1)
+            y[:, None],  # (W,) -> (W, 1)
+            None if xv is None else xv[..., None],  # (Wv, r) -> (Wv, r, 1)
+            None if yv is None else yv[:, None],  # (Wv,) -> (Wv, 1)
+            scaling=ScalingMode.SHARED,
+        )
+        self._fit_net(data)
+
+    # -- inference -----------------------------------------------------------------------------
+    def _reset(self) -> None:
+        self._buf[:] = 0.0
+        self._pos = 0
+        self._seen = False
+        self._last = math.nan
+
+    def _step(self, z: float | ArrayLike) -> float:
+        try:
+            z = float(z)  # type: ignore[arg-type]
+        except TypeError:  # a one-element array
+            a = np.asarray(z, dtype=np.float64).reshape(-1)
+            if a.size != 1:
+                raise ValueError(f"{self.name}.step takes one value per frame, got shape {np.shape(z)}") from None
+            z = float(a[0])
+        sc = self.x_scaler_
+        mn, scale = float(sc.min_), float(sc.scale_)  # type: ignore[union-attr, arg-type]
+        if math.isfinite(z):
+            v = (z - mn) / scale
+            if not self._seen:  # earlier frames of the window take the first observation
+                self._buf[:] = v
+                self._seen = True
+            self._last = v
+        elif not self._seen:
+            return math.nan
+        else:
+            v = self._last  # forward fill
+        r, i = self.window, self._pos
+        self._buf[i] = v
+        self._buf[i + r] = v
+        self._pos = i = (i + 1) % r
+        x = torch.from_numpy(self._buf[i : i + r]).view(1, r, 1)  # (1, T, C) oldest first
+        with torch.inference_mode():
+            y = float(self.net_(x))  # type: ignore[misc]
+        return y * scale + mn
+
+    def _predict_series(self, series: Series) -> NDArray[np.float64]:
+        self._reset()
+        net = self._check_net()
+        z = series.z[:, 0]
+        out = np.full(len(series), np.nan)
+        filled, seen = fill_missing(z)
+        if not seen.any():
+            return out
+        r = self.window
+        padded = np.concatenate([np.full(r - 1, filled[0]), filled])  # before the start: first
+        w, _ = sliding_windows(padded, r, 0)  # (N, r), window ending at each frame
+        xs = self.x_scaler_.transform(w).astype(np.float32)  # type: ignore[union-attr]
+        pred = np.empty(len(series), dtype=np.float64)
+        if net.training:
+            net.eval()
+        with torch.inference_mode():
+            for a in range(0, xs.shape[0], self.batch_size):
+                xb = torch.from_numpy(xs[a : a + self.batch_size]).unsqueeze(-1)  # (B, T, 1)
+                pred[a : a + xb.shape[0]] = net(xb)[:, 0].double().numpy()  # (B,)
+        pred = self.y_scaler_.inverse_transform(pred)  # type: ignore[union-attr]
+        out[seen] = pred[seen]
+        # leave the per-session state as after the last frame (interface contract)
+        self._replay_state(z)
+        return out
+
+    def _replay_state(self, z: NDArray[np.float64]) -> None:
+        """Set the ring buffer as a step loop over ``z`` would leave it (no forward passes)."""
+        sc = self.x_scaler_
+        filled, seen = fill_missing(z)
+        if not seen[-1]:
+            return
+        r = self.window
+        tail = np.concatenate([np.full(r, filled[0]), filled])[-r:]  # last r filled values
+        v = sc.transform(tail).astype(np.float32)  # type: ignore[union-attr]
+        self._buf[:r] = v
+        self._buf[r:] = v
+        self._pos = 0
+        self._seen = True
+        self._last = float(sc.transform(filled[-1]))  # type: ignore[union-attr]
+
+    def __repr__(self) -> str:
+        c = self.config
+        return (
+            f"EncoderPredictor(window={self.window}, lookahead={self.lookahead},"
+            f" norm={c.norm.value}, pooling={c.pooling.value}, name={self.name!r})"
+        )
