@@ -31,6 +31,8 @@ __all__ = [
     "MCSResult",
     "coverage",
     "diebold_mariano",
+    "explained_variance",
+    "knee",
     "mae",
     "model_confidence_set",
     "mse",
@@ -265,3 +267,29 @@ def model_confidence_set(
     included = tuple(names[int(i)] for i in mcs.included)
     excluded = tuple(names[int(i)] for i in mcs.excluded)
     return MCSResult(included, excluded, pvalues, size)
+
+
+def explained_variance(x: ArrayLike) -> NDArray[np.float64]:
+    """Share of the variance of each principal component of ``x`` (shape (N, d)), descending.
+
+    The glove's synergies show here: the paper found about 98 % in 6 components of 11.
+    """
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != 2 or a.shape[0] < 2:
+        raise ValueError(f"x must have shape (N >= 2, d), got {a.shape}")
+    a = a - a.mean(axis=0)
+    var = np.linalg.svd(a, compute_uv=False) ** 2
+    total = var.sum()
+    if total == 0:
+        raise ValueError("x is constant: no variance to explain")
+    return var / total
+
+
+def knee(fractions: ArrayLike) -> int:
+    """The knee of a descending explained-variance curve: the component (1-based) after which
+    the next one holds the least in proportion (largest ratio fᵢ / fᵢ₊₁)."""
+    f = np.asarray(fractions, dtype=np.float64)
+    if f.ndim != 1 or f.size < 2:
+        raise ValueError("need at least two components")
+    tail = np.maximum(f[1:], np.finfo(float).tiny)
+    return int(np.argmax(f[:-1] / tail)) + 1

@@ -109,9 +109,56 @@ def default_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, s
 
 
 def _learned_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, str]]:
+    """The paper's encoders and stacking ensemble, and a stacking of encoders with filters.
+
+    The ensembles reuse the bases the runner has already fitted at the same lookahead
+    (``context["fitted"]``), so each network is trained once per m; their weights are fitted on
+    the bases' predictions on the validation part, never on the bases' training data.
+    """
     try:
-        import models  # noqa: F401
-        from models import EncoderPredictor, StackingEnsemble  # noqa: F401
-    except ImportError as exc:
+        from models import EncoderPredictor, Preset, StackingEnsemble, preset_config
+    except ImportError as exc:  # pragma: no cover - the models are part of the project
         return [], {"learned models": f"models not importable ({exc})"}
-    return [], {"learned models": "not wired into the runner yet"}
+    preset = Preset(context.get("preset", "standard"))
+    seed = int(context.get("seed", 0))
+    device = context.get("device", "cpu")
+    windows = {"vis": 10, "kin": 20}  # the paper's r per modality
+
+    def encoder(stream: str) -> Callable[[int, dict[str, Any]], Predictor]:
+        def build(m: int, ctx: dict[str, Any]) -> Predictor:
+            cfg = preset_config(preset, "encoder", seed=seed, progress=False, device=device)
+            return EncoderPredictor(window=windows[stream], lookahead=m, train_config=cfg)
+
+        return build
+
+    def base(ctx: dict[str, Any], key: str, m: int) -> Any:
+        return ctx.get("fitted", {}).get((key, m))
+
+    def stacking(keys: tuple[tuple[str, str], ...], name: str) -> Callable[[int, dict[str, Any]], Predictor]:
+        def build(m: int, ctx: dict[str, Any]) -> Predictor:
+            bases = []
+            for key, stream in keys:
+                fitted = base(ctx, key, m)
+                if fitted is None:
+                    raise ValueError(f"{name} needs {key} fitted at m={m} (it was not run)")
+                bases.append((fitted, stream))
+            return StackingEnsemble(bases, bias=False, fit_bases=False, name=name)
+
+        return build
+
+    specs = [
+        ModelSpec("Encoder", "vis", ("vis",), Family.LEARNED, windows["vis"], encoder("vis")),
+        ModelSpec("Encoder", "kin", ("kin",), Family.LEARNED, windows["kin"], encoder("kin")),
+        ModelSpec(
+            "StackingEnsemble", "both", ("vis", "kin"), Family.LEARNED, windows["kin"],
+            stacking((("Encoder/vis", "vis"), ("Encoder/kin", "kin")), "StackingEnsemble"),
+        ),
+        ModelSpec(
+            "StackingMixed", "both", ("vis", "kin"), Family.LEARNED, windows["kin"],
+            stacking(
+                (("Encoder/vis", "vis"), ("Encoder/kin", "kin"), ("IMM/vis", "vis"), ("IMM/kin", "kin")),
+                "StackingMixed",
+            ),
+        ),
+    ]
+    return specs, {}

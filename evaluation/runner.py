@@ -68,6 +68,10 @@ class RunConfig:
         Steps timed per model for the latency (after a warm-up of 50).
     device : str
         ``cpu`` or ``cuda`` for the networks.
+    learned_lookaheads : tuple of int, optional
+        The m at which the networks are trained (one training per network and m). Default:
+        every m under ``paper``; m = 1 and the delay analysis' m otherwise, which keeps the
+        ``standard`` run within its 5-minute budget on 2 cores (filters run at every m).
     """
 
     preset: str = "standard"
@@ -81,6 +85,7 @@ class RunConfig:
     delay_ms: tuple[float, ...] = ()
     timing_steps: int = 2000
     device: str = "cpu"
+    learned_lookaheads: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in _PRESETS:
@@ -101,6 +106,8 @@ class RunConfig:
         if self.device not in ("cpu", "cuda"):
             raise ValueError(f"device must be 'cpu' or 'cuda', got {self.device!r}")
         object.__setattr__(self, "models", tuple(self.models))
+        if self.learned_lookaheads is not None:
+            object.__setattr__(self, "learned_lookaheads", tuple(sorted({int(m) for m in self.learned_lookaheads})))
         object.__setattr__(self, "delay_ms", tuple(float(d) for d in self.delay_ms))
 
 
@@ -204,6 +211,7 @@ def run_benchmark(
     *,
     test_dataset: Dataset | None = None,
     progress: bool | Callable[[str], None] = False,
+    extra_specs: Sequence[ModelSpec] = (),
 ) -> Results:
     """Fit, score and time every model of the run on ``dataset``.
 
@@ -217,6 +225,8 @@ def run_benchmark(
         Every session of it is test data; nothing of it is used for fitting.
     progress : bool or callable
         ``True`` prints stage lines to stderr; a callable receives them.
+    extra_specs : sequence of ModelSpec
+        Models of your own, run and scored like the built-in ones.
 
     Returns
     -------
@@ -226,9 +236,12 @@ def run_benchmark(
     log = progress if callable(progress) else _Progress(bool(progress))
     t_start = time.perf_counter()
     fps = dataset.fps
-    context = {"preset": config.preset, "seed": config.seed, "device": config.device, "fps": fps}
+    context: dict[str, Any] = {
+        "preset": config.preset, "seed": config.seed, "device": config.device, "fps": fps, "fitted": {},
+        "kin_factory": _kin_factory(config),
+    }
     specs, missing = default_specs(context)
-    specs = _selected(specs, config.models)
+    specs = _selected(specs + list(extra_specs), config.models)
     skipped = [{"model": k, "stream": "-", "reason": v} for k, v in missing.items()]
 
     task = _task_sessions(dataset)
@@ -240,6 +253,11 @@ def run_benchmark(
     delays, delay_source = _delays(config, test_task if test_task is not None else task)
     delay_m = sorted({max(1, math.ceil(d / 1000.0 * fps - 1e-9)) for d in delays})
     lookaheads = tuple(sorted(set(config.lookaheads) | set(delay_m)))
+    learned_m = (
+        set(config.learned_lookaheads)
+        if config.learned_lookaheads is not None
+        else set(lookaheads) if config.preset == "paper" else {1, *delay_m}
+    )
     W = max([config.window] + [s.window for s in specs])
     split = _make_split(task, test_task, config, W, max(lookaheads))
     log(
@@ -274,25 +292,30 @@ def run_benchmark(
     statistics: dict[str, Any] = {}
     errors_at: dict[int, dict[str, NDArray[np.float64]]] = {}
     traces: dict[str, Any] = {}
-    total = len(lookaheads) * len(runnable)
+    plan = [(m, spec) for m in lookaheads for spec in runnable
+            if spec.family is not Family.LEARNED or m in learned_m]
+    total = len(plan)
     k = 0
     for m in lookaheads:
         errs: dict[str, NDArray[np.float64]] = {}
         per_obj_err: dict[str, dict[str, NDArray[np.float64]]] = {}
         info: dict[str, dict[str, Any]] = {}
         for spec in runnable:
+            if spec.family is Family.LEARNED and m not in learned_m:
+                continue
             k += 1
             log(f"[{k}/{total}] m={m}: fitting {spec.key}")
-            pred = spec.build(m, context)
             train = [s.select(*spec.inputs) for s in streams.train]
             val = [s.select(*spec.inputs) for s in streams.val]
             t0 = time.perf_counter()
             try:
+                pred = spec.build(m, context)
                 pred.fit(train, val)
             except Exception as exc:  # a model that cannot be fitted is reported, not fatal
                 skipped.append({"model": spec.name, "stream": spec.stream, "reason": f"fit failed at m={m}: {exc}"})
                 continue
             fit_s = time.perf_counter() - t0
+            context["fitted"][(spec.key, m)] = pred
             e_all, var_all, by_obj = [], [], {}
             ok = True
             for s, mask in zip(streams.test, masks[m]):
@@ -331,6 +354,11 @@ def run_benchmark(
         rows += _rows_for(m, errs, per_obj_err, info, psi_range, config)
         statistics[str(m)] = _statistics(m, errs, info, config)
 
+    sections = {
+        "pca": _glove_pca(dataset),
+        "mapping": _mapping_section(dataset, config, log),
+        "learned_lookaheads": sorted(learned_m & set(lookaheads)),
+    }
     results = Results(
         config=asdict(config) | {"lookaheads_run": list(lookaheads)},
         dataset={
@@ -354,6 +382,7 @@ def run_benchmark(
         streams={"available": list(streams.streams), "used": used, "skipped": streams.skipped,
                  "fit_s": streams.fit_s, "accuracy": _stream_accuracy(streams)},
         traces=traces,
+        sections={k: v for k, v in sections.items() if v is not None},
     )
     results.wall_s = time.perf_counter() - t_start
     return results
@@ -484,3 +513,64 @@ def _stream_accuracy(streams: StreamSet) -> dict[str, Any]:
             "missing_fraction": float(np.mean(~np.isfinite(z))),
         }
     return out
+
+
+def _kin_factory(config: RunConfig) -> Callable[[], Any] | None:
+    """Makes the paper's kinaesthetic regressor with the preset's schedule (None without torch)."""
+    try:
+        from models import KinRegressor, Preset, preset_config
+    except ImportError:  # pragma: no cover - the models are part of the project
+        return None
+
+    class _Kin:
+        def __init__(self) -> None:
+            cfg = preset_config(Preset(config.preset), "kin", seed=config.seed, progress=False, device=config.device)
+            self.model = KinRegressor(train_config=cfg)
+
+        def fit(self, q, psi, q_val=None, psi_val=None):  # noqa: ANN001 - thin adapter
+            self.model.fit(q, psi, None if q_val is None else (q_val, psi_val))
+            return self
+
+        def predict(self, q):  # noqa: ANN001
+            return self.model.predict(q)
+
+    return _Kin
+
+
+def _glove_pca(dataset: Dataset) -> dict[str, Any] | None:
+    """Explained variance of the glove readings over every session that has them."""
+    g = [s.q_dhg for s in dataset.sessions if s.q_dhg is not None]
+    if not g:
+        return None
+    frac = metrics.explained_variance(np.concatenate(g))
+    cum = np.cumsum(frac)
+    return {
+        "explained": frac.tolist(),
+        "knee": metrics.knee(frac),
+        "cumulative_at_6": float(cum[min(5, cum.size - 1)]),
+        "frames": int(sum(len(x) for x in g)),
+    }
+
+
+def _mapping_section(dataset: Dataset, config: RunConfig, log: Callable[[str], None]) -> dict[str, Any] | None:
+    """MappingNet, ridge and the fingertip retargeter on the same held-out glove/Allegro pairs."""
+    pairs = [s for s in dataset.sessions if s.meta.get("kind") == "mapping" and s.q_dhg is not None and s.q_arh is not None]
+    if not pairs:
+        pairs = [s for s in _task_sessions(dataset) if s.q_dhg is not None and s.q_arh is not None]
+    if not pairs:
+        return None
+    try:
+        from models import compare_mappings
+    except ImportError:  # pragma: no cover
+        return None
+    log(f"glove -> Allegro mapping: MappingNet, ridge, retargeter on {len(pairs)} sessions")
+    split = split_sessions(pairs, "time", window=1, lookahead=0, seed=config.seed)
+    scores = compare_mappings(list(split.train), list(split.test), list(split.val), preset=config.preset)
+    return {
+        "sessions": [s.name for s in pairs],
+        "rmse": {sc.name: sc.rmse for sc in scores},
+        "per_joint_rmse": {sc.name: [float(v) for v in sc.rmse_joint] for sc in scores},
+        "call_us": {sc.name: sc.us_per_frame for sc in scores},
+        "fit_s": {sc.name: sc.fit_s for sc in scores},
+        "n": {sc.name: sc.n for sc in scores},
+    }

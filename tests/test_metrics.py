@@ -11,6 +11,8 @@ import pytest
 from evaluation.metrics import (
     coverage,
     diebold_mariano,
+    explained_variance,
+    knee,
     mae,
     model_confidence_set,
     mse,
@@ -120,3 +122,16 @@ def test_mcs_keeps_the_equals_and_drops_the_clearly_worse() -> None:
     assert set(r.included) == {"a", "a2"}
     assert set(r.excluded) == {"worse", "worst"}
     assert r.pvalues["worst"] < 0.05 and r.pvalues["a"] > 0.05
+
+
+def test_explained_variance_and_knee() -> None:
+    rng = np.random.default_rng(4)
+    latent = rng.normal(size=(2000, 3)) * [3.0, 2.0, 1.5]
+    x = latent @ rng.normal(size=(3, 8)) + rng.normal(0, 0.05, (2000, 8))
+    f = explained_variance(x)
+    assert f.shape == (8,) and f.sum() == pytest.approx(1.0)
+    assert np.all(np.diff(f) <= 1e-15)
+    assert knee(f) == 3 and f[:3].sum() > 0.99
+    assert knee([0.5, 0.3, 0.15, 0.05]) == 3
+    with pytest.raises(ValueError, match="constant"):
+        explained_variance(np.ones((5, 2)))
