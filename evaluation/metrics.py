@@ -254,18 +254,27 @@ def model_confidence_set(
         raise ValueError(f"losses must have shape (n, {len(names)}), got {L.shape}")
     if not np.all(np.isfinite(L)):
         raise ValueError("losses must be finite")
-    if L.shape[1] == 1:
-        return MCSResult((names[0],), (), {names[0]: 1.0}, size)
-    blk = block or _block_length(L.mean(axis=1) - L[:, 0])
-    mcs = MCS(L, size=size, reps=reps, block_size=blk, method="R", bootstrap="stationary",
+    # models with identical losses are one model to the test (arch's elimination step fails on
+    # exact ties); they share its verdict
+    _, first, group = np.unique(L.T, axis=0, return_index=True, return_inverse=True)
+    group = np.asarray(group).reshape(-1)
+    uniq = np.sort(first)  # column of each distinct model, in input order
+    rank = {int(c): k for k, c in enumerate(uniq)}
+    of = [rank[int(first[g])] for g in group]  # distinct-model index of each input model
+    if uniq.size == 1:
+        return MCSResult(tuple(names), (), dict.fromkeys(names, 1.0), size)
+    U = L[:, uniq]
+    blk = block or _block_length(U.mean(axis=1) - U[:, 0])
+    mcs = MCS(U, size=size, reps=reps, block_size=blk, method="R", bootstrap="stationary",
               seed=np.random.default_rng(seed))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         mcs.compute()
-    pv = mcs.pvalues.iloc[:, 0]
-    pvalues = {names[int(i)]: float(p) for i, p in pv.items()}
-    included = tuple(names[int(i)] for i in mcs.included)
-    excluded = tuple(names[int(i)] for i in mcs.excluded)
+    pv_u = {int(i): float(p) for i, p in mcs.pvalues.iloc[:, 0].items()}
+    inc_u = {int(i) for i in mcs.included}
+    pvalues = {n: pv_u[of[k]] for k, n in enumerate(names)}
+    included = tuple(n for k, n in enumerate(names) if of[k] in inc_u)
+    excluded = tuple(n for k, n in enumerate(names) if of[k] not in inc_u)
     return MCSResult(included, excluded, pvalues, size)
 
 

@@ -135,3 +135,14 @@ def test_explained_variance_and_knee() -> None:
     assert knee([0.5, 0.3, 0.15, 0.05]) == 3
     with pytest.raises(ValueError, match="constant"):
         explained_variance(np.ones((5, 2)))
+
+
+def test_mcs_with_identical_models() -> None:
+    rng = np.random.default_rng(5)
+    base = rng.normal(size=300) ** 2
+    L = np.stack([base, base, base + 2.0], axis=1)
+    r = model_confidence_set(L, ["p", "p_copy", "bad"], reps=200)
+    assert set(r.included) == {"p", "p_copy"} and r.excluded == ("bad",)
+    assert r.pvalues["p"] == r.pvalues["p_copy"]
+    same = model_confidence_set(np.stack([base, base], axis=1), ["a", "b"])
+    assert same.included == ("a", "b")
