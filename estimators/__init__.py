@@ -11,8 +11,10 @@ from estimators.imm import IMMConfig, IMMPredictor
 from estimators.interface import BasePredictor, NotFittedError, Predictor, Series, Stream
 from estimators.kalman import KalmanConfig, KalmanPredictor
 from estimators.persistence import Persistence
+from estimators.vision import ArucoAngleEstimator, VisionError
 
 __all__ = [
+    "ArucoAngleEstimator",
     "Backend",
     "BasePredictor",
     "FilterTrace",
@@ -28,4 +30,5 @@ __all__ = [
     "Predictor",
     "Series",
     "Stream",
+    "VisionError",
 ]

@@ -84,6 +84,98 @@ def _cmd_fk(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- synthetic world ---------------------------------------------------------------------------
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    import time
+
+    from evaluation.synthetic import VideoCodec, WorldConfig, simulate_dataset
+
+    if args.workers is not None and args.workers < 1:
+        raise CLIError(f"--workers: must be >= 1, got {args.workers}")
+    video = VideoCodec(args.video_codec) if args.video else False
+    t0 = time.perf_counter()
+    ds = simulate_dataset(
+        WorldConfig(),
+        seed=args.seed,
+        out=args.out,
+        quick=args.quick,
+        workers=args.workers,
+        video=video,
+        overwrite=args.force,
+    )
+    elapsed = time.perf_counter() - t0
+    task = ds.where(kind="task")
+    frames = sum(len(s) for s in ds)
+    print(
+        f"wrote {len(ds)} sessions ({len(task)} task, {len(ds) - len(task)} mapping;"
+        f" {frames} frames) to {args.out} in {elapsed:.1f} s"
+    )
+    head = ["session", "object", "style", "delay_ms", "no_detection"]
+    rows = [
+        [s.name, s.object, str(s.meta.get("style", "-")), f"{s.meta['delay_ms']:.1f}",
+         f"{s.meta['no_detection_fraction']:.3f}"]
+        for s in task
+    ]
+    table = [head, *rows]
+    widths = [max(len(r[i]) for r in table) for i in range(len(head))]
+    for r in table:
+        print("  " + "  ".join(c.ljust(w) for c, w in zip(r, widths)))
+    if args.video:
+        print(f"camera videos ({video.value}): {Path(args.out) / 'videos'}")
+    if args.figures is not None:
+        from evaluation.synthetic.figures import make_figures
+
+        for path in make_figures(args.figures, seed=args.seed, quick=args.quick):
+            print(f"figure: {path}")
+    return 0
+
+
+def _cmd_extract_video(args: argparse.Namespace) -> int:
+    from estimators.vision import ArucoAngleEstimator, smooth_runs
+    from evaluation.dataset import Session
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".csv":
+        raise CLIError(f"--out: {out} must be a .csv file (a session CSV)")
+    if out.exists() and not args.force:
+        raise CLIError(f"--out: {out} exists; pass --force to replace it")
+    if args.smooth < 1 or args.smooth % 2 == 0:
+        raise CLIError(f"--smooth: must be an odd number of frames >= 1, got {args.smooth}")
+    est = ArucoAngleEstimator(
+        dictionary=args.dictionary,
+        object_id=args.object_id,
+        reference_id=args.reference_id,
+        calibration=args.calibration,
+    )
+    r = est.scan_video(args.video)
+    psi = smooth_runs(r.psi, args.smooth)
+    session = Session(t=r.t, psi=psi, psi_vis=r.psi, object=args.object, name=out.stem)
+    has_ref = args.reference_id is not None
+    relative = f"relative to marker {args.reference_id}" if has_ref else "to the image x axis"
+    undistorted = f"; corners undistorted with {args.calibration}" if args.calibration else ""
+    missing = 1.0 - r.detected_fraction
+    comments = [
+        f"teleop-intent extract-video {Path(args.video).name}",
+        f"video: {args.video} ({len(r.t)} frames, {r.fps:g} fps); dictionary {args.dictionary};"
+        f" object marker {args.object_id}, {relative}{undistorted}",
+        "psi_vis: angle of the object marker's top edge (corners 0 -> 1), rad, counter-clockwise"
+        f" as seen; NaN where a marker was not found ({missing:.1%} of frames);"
+        f" ids seen {list(r.ids_seen)}",
+        f"psi: psi_vis smoothed by a centred moving average of {args.smooth} frames within each"
+        " run of detected frames (this recording has no other reference); NaN where psi_vis is"
+        " NaN: never interpolated across a gap",
+    ]
+    session.to_csv(out, comments=comments)
+    ref_frames = r.reference_frames if has_ref else "-"
+    print(
+        f"wrote {out}: {len(r.t)} frames, psi_vis found in {r.detected_fraction:.1%}"
+        f" (object marker in {r.object_frames}, reference in {ref_frames})"
+    )
+    if missing > 0.5:
+        print(f"note: psi_vis is missing in {missing:.0%} of the frames", file=sys.stderr)
+    return 0
+
+
 # -- parser ------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -106,6 +198,64 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fk.add_argument("--side", choices=["right", "left"], default="right")
     fk.set_defaults(func=_cmd_fk)
+
+    sim = sub.add_parser(
+        "simulate",
+        help="write the synthetic teleoperation dataset (3 objects x 4 sessions x 60 s and mapping"
+        " sessions)",
+        description="Simulate the synthetic world (operator, glove, delayed link, Allegro hand,"
+        " object, camera with ArUco markers) and write it as a dataset folder.",
+    )
+    sim.add_argument("out", type=Path, help="dataset folder to create")
+    sim.add_argument(
+        "--quick", action="store_true", help="the test size (2 x 8 s per object, a 480x360 camera)"
+    )
+    sim.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
+    sim.add_argument(
+        "--video", action="store_true", help="also write each task session's frames to OUT/videos/"
+    )
+    sim.add_argument(
+        "--video-codec", choices=["mjpg", "ffv1"], default="mjpg",
+        help="mjpg (small, lossy; default) or ffv1 (lossless, ~10x larger)",
+    )
+    sim.add_argument("--workers", type=int, help="worker processes (default: the cores available)")
+    sim.add_argument(
+        "--figures", type=Path, metavar="DIR", help="also draw the README figures into DIR"
+    )
+    sim.add_argument("--force", action="store_true", help="replace OUT if it exists")
+    sim.set_defaults(func=_cmd_simulate)
+
+    ev = sub.add_parser(
+        "extract-video",
+        help="psi per frame of a video with ArUco markers, as a session CSV",
+        description="Measure the object angle in every frame of a video from its ArUco marker(s)"
+        " and write a session CSV (t, psi, psi_vis).",
+    )
+    ev.add_argument("video", type=Path, help="a video OpenCV reads (mp4, avi, ...)")
+    ev.add_argument("--out", type=Path, required=True, help="session CSV to write")
+    ev.add_argument(
+        "--dictionary", default="DICT_4X4_50", help="OpenCV ArUco dictionary (default DICT_4X4_50)"
+    )
+    ev.add_argument(
+        "--object-id", type=int, default=1, help="id of the marker on the object (default 1)"
+    )
+    ev.add_argument(
+        "--reference-id", type=int, default=None,
+        help="id of the reference marker on the hand (default: none, angle to the image x axis)",
+    )
+    ev.add_argument(
+        "--calibration", type=Path,
+        help="OpenCV YAML/XML file with camera_matrix and distortion_coefficients",
+    )
+    ev.add_argument(
+        "--smooth", type=int, default=5,
+        help="frames of the centred moving average that makes psi (odd; default 5, 1 = none)",
+    )
+    ev.add_argument(
+        "--object", default="unknown", help="object name written into the session (default unknown)"
+    )
+    ev.add_argument("--force", action="store_true", help="replace --out if it exists")
+    ev.set_defaults(func=_cmd_extract_video)
     return p
 
 

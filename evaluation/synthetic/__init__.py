@@ -1,0 +1,54 @@
+"""The synthetic teleoperation world: the default data of every run (``teleop-intent simulate``).
+
+>>> from evaluation.synthetic import WorldConfig, simulate_dataset
+>>> ds = simulate_dataset(WorldConfig(), seed=0, quick=True, workers=1, progress=False)
+>>> sorted({s.meta["kind"] for s in ds})
+['mapping', 'task']
+
+See ``world`` for the model, ``config`` for every parameter.
+"""
+
+from evaluation.synthetic.config import (
+    DEFAULT_OBJECTS,
+    DEFAULT_STYLES,
+    CameraConfig,
+    GloveConfig,
+    LinkConfig,
+    MappingConfig,
+    ObjectConfig,
+    ObjectShape,
+    OperatorConfig,
+    OperatorStyle,
+    RobotConfig,
+    SessionKind,
+    StyleConfig,
+    VideoCodec,
+    WorldConfig,
+    config_from_dict,
+    config_to_dict,
+)
+from evaluation.synthetic.world import GENERATOR, WorkerStartError, World, simulate_dataset
+
+__all__ = [
+    "DEFAULT_OBJECTS",
+    "DEFAULT_STYLES",
+    "GENERATOR",
+    "CameraConfig",
+    "GloveConfig",
+    "LinkConfig",
+    "MappingConfig",
+    "ObjectConfig",
+    "ObjectShape",
+    "OperatorConfig",
+    "OperatorStyle",
+    "RobotConfig",
+    "SessionKind",
+    "StyleConfig",
+    "VideoCodec",
+    "WorkerStartError",
+    "World",
+    "WorldConfig",
+    "config_from_dict",
+    "config_to_dict",
+    "simulate_dataset",
+]
