@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/teleop-intent fk --q 0.1,0.6,0.5,0.4,0,0.6,0.5,0.4,-0.1,0.6,0.5,0.4,1.2,0.5,0.4,0.4
+	$(VENV)/bin/teleop-intent run --out $(DEMO_OUT) --force
 
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)

@@ -177,6 +177,133 @@ def _cmd_extract_video(args: argparse.Namespace) -> int:
 
 
 # -- parser ------------------------------------------------------------------------------------
+# -- evaluate / run --------------------------------------------------------------------------
+def _int_list(text: str, option: str) -> tuple[int, ...]:
+    try:
+        vals = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise CLIError(f"{option}: {text!r} is not a comma-separated list of integers") from None
+    if not vals or any(v < 1 for v in vals):
+        raise CLIError(f"{option}: needs integers >= 1, got {text!r}")
+    return vals
+
+
+def _float_list(text: str, option: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise CLIError(f"{option}: {text!r} is not a comma-separated list of numbers") from None
+    if not vals or any(not v > 0 for v in vals):
+        raise CLIError(f"{option}: needs positive numbers, got {text!r}")
+    return vals
+
+
+def _run_config(args: argparse.Namespace):
+    from evaluation.runner import RunConfig
+
+    kw = {"preset": args.preset, "seed": args.seed, "device": args.device}
+    if args.lookahead:
+        kw["lookaheads"] = _int_list(args.lookahead, "--lookahead")
+    if args.models:
+        kw["models"] = tuple(m.strip() for m in args.models.split(",") if m.strip())
+    if args.delay_ms:
+        kw["delay_ms"] = _float_list(args.delay_ms, "--delay-ms")
+    if args.preset == "quick":
+        kw.update(bootstrap_reps=200, timing_steps=500)
+    return RunConfig(**kw)
+
+
+def _check_out(out: Path, force: bool) -> None:
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
+        raise CLIError(f"--out: {out} exists and is not empty; pass --force to replace it")
+
+
+def _show(results, out: Path, quiet: bool) -> None:
+    print(f"report: {out / 'index.html'}  (also report.md, results.json, results.csv, figures/)")
+    ms = sorted({1, *(e["lookahead"] for e in results.delay.get("entries", []))})
+    for m in ms:
+        rows = results.table(m)[:5]
+        if not rows:
+            continue
+        st = results.statistics.get(str(m), {})
+        inc = set(st.get("mcs", {}).get("included", []))
+        print(f"m = {m} ({m / results.dataset['fps'] * 1000:.0f} ms ahead), leading models:")
+        for r in rows:
+            key = f"{r['model']}/{r['stream']}"
+            print(
+                f"  {key:<26} RMSE {r['rmse_deg']:6.3f} deg  skill {r['skill']:6.3f}"
+                f"  step {r['step_us_p50']:8.1f} us  {'in MCS' if key in inc else ''}"
+            )
+    print(f"wall time {results.wall_s:.1f} s")
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from evaluation.dataset import load_dataset
+    from evaluation.report import write_report
+    from evaluation.runner import run_benchmark
+
+    config = _run_config(args)
+    _check_out(args.out, args.force)
+    ds = load_dataset(args.dataset)
+    test = load_dataset(args.test) if args.test is not None else None
+    progress = not args.quiet and sys.stderr.isatty()
+    results = run_benchmark(ds, config, test_dataset=test, progress=progress)
+    out = write_report(results, args.out, force=args.force)
+    _show(results, out, args.quiet)
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    import time
+
+    from evaluation.report import write_report
+    from evaluation.runner import run_benchmark
+    from evaluation.synthetic import simulate_dataset
+
+    config = _run_config(args)
+    _check_out(args.out, args.force)
+    progress = not args.quiet and sys.stderr.isatty()
+    t0 = time.perf_counter()
+    world = _world_for(args.preset)
+    if progress:
+        print(f"simulating the default synthetic dataset ({world.name}) ...", file=sys.stderr)
+    ds = simulate_dataset(world, seed=args.seed, progress=progress)
+    sim_s = time.perf_counter() - t0
+    results = run_benchmark(ds, config, progress=progress)
+    results.sections["simulation_s"] = sim_s
+    results.wall_s += sim_s
+    out = write_report(results, args.out, force=args.force)
+    _show(results, out, args.quiet)
+    return 0
+
+
+def _world_for(preset: str):
+    """The synthetic world of ``run``: the default one; under ``quick`` its test-size variant
+    with sessions long enough for the 0.8 / 0.1 / 0.1 time split (30 s)."""
+    from dataclasses import replace
+
+    from evaluation.synthetic import WorldConfig
+
+    if preset == "quick":
+        return replace(WorldConfig().quick(), task_duration_s=30.0)
+    return WorldConfig()
+
+
+def _add_run_options(p: argparse.ArgumentParser, out_default: str) -> None:
+    p.add_argument("--out", type=Path, default=Path(out_default), help=f"report folder (default {out_default})")
+    p.add_argument(
+        "--preset", choices=["quick", "standard", "paper"], default="standard",
+        help="training budget: quick (< 1 min), standard (default, < 5 min), paper (Table 1, slow)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
+    p.add_argument("--lookahead", help="comma-separated lookaheads m in frames (default 1,2,3,5,10)")
+    p.add_argument("--models", help="comma-separated model names (Name or Name/stream; default all)")
+    p.add_argument("--delay-ms", help="round-trip delays for the delay analysis (default: recorded ones)")
+    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="device of the networks")
+    p.add_argument("--force", action="store_true", help="replace a non-empty --out")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=PROG,
@@ -256,6 +383,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--force", action="store_true", help="replace --out if it exists")
     ev.set_defaults(func=_cmd_extract_video)
+
+    evl = sub.add_parser(
+        "evaluate",
+        help="fit, score and time every model on a dataset; write the report",
+        description="Every model on the same data and splits: MSE/MAE, intervals, model confidence"
+        " set, timing, delay analysis; an HTML/Markdown/JSON/CSV report.",
+    )
+    evl.add_argument("dataset", type=Path, help="dataset folder or a single .npz/.csv session")
+    evl.add_argument(
+        "--test", type=Path, help="a second dataset: all of it is test data, the first is train/val"
+    )
+    _add_run_options(evl, "report")
+    evl.set_defaults(func=_cmd_evaluate)
+
+    run = sub.add_parser(
+        "run",
+        help="the main job: simulate the default dataset, evaluate every model, write the report",
+    )
+    _add_run_options(run, "report")
+    run.set_defaults(func=_cmd_run)
     return p
 
 

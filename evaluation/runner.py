@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -366,7 +367,7 @@ def run_benchmark(
             "fps": fps,
             "sessions": len(dataset),
             "task_sessions": len(task),
-            "objects": list(dataset.objects),
+            "objects": sorted({s.object for s in task}),
             "split": split.mode.value,
             "gap": split.gap,
             "frames": split.summary(),
@@ -390,7 +391,14 @@ def run_benchmark(
 
 def _make_split(task: list[Session], test_task: list[Session] | None, config: RunConfig, W: int, m_max: int) -> Split:
     if test_task is None:
-        return split_sessions(task, config.split, window=W, lookahead=m_max, seed=config.seed)
+        try:
+            return split_sessions(task, config.split, window=W, lookahead=m_max, seed=config.seed)
+        except ValueError as exc:
+            if config.split != "time" or len(task) < 3:
+                raise
+            # sessions too short to cut in time: whole sessions per part instead (stated)
+            warnings.warn(f"{exc}; splitting by whole sessions instead", RuntimeWarning, stacklevel=3)
+            return split_sessions(task, "session", window=W, lookahead=m_max, seed=config.seed)
     # train/val from the first dataset (chronological 0.9 / 0.1 with the gap), test = all of the second
     train, val = train_val_split(task, window=W, lookahead=m_max)
     return Split(train, val, tuple(test_task), SplitMode.TIME, W + m_max)

@@ -5,7 +5,7 @@
 
 The pipeline (sliding windows, the min-max scaler) is in ``models.pipeline``; every network is
 trained by ``models.training.train``; checkpoints (safetensors + JSON) by
-``models.checkpoint``. See ``docs/models.md``.
+``models.checkpoint``. See the README, "Learned models".
 """
 
 from models.checkpoint import load_checkpoint, save_checkpoint

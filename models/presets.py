@@ -8,7 +8,7 @@ cores; ``paper`` — Table 1 exactly, however long it takes.
 The ``standard`` choices were measured on the default synthetic dataset (12 task sessions of
 1801 frames, time split 0.8/0.1/0.1, so ~16 900 training frames and, at stride 2, ~8 400
 training windows per encoder) on the project's 2-core machine; the figures are in
-``docs/models.md``. The paper pipeline (KinRegressor + both encoders + stacking) then trains in
+the README ("Learned models"). The paper pipeline (KinRegressor + both encoders + stacking) then trains in
 96–111 s and the mapping comparison in ~9 s, on that machine while other jobs ran:
 
 =========  ==========  ======  =====  ======  ============================================

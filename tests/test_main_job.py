@@ -1,0 +1,76 @@
+"""The main job end to end: `teleop-intent run --preset quick` and `evaluate`, through the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from evaluation import Session
+from evaluation.cli import main
+
+SCHEMA = Path(__file__).resolve().parents[1] / "evaluation" / "results.schema.json"
+
+
+@pytest.fixture(scope="module")
+def quick_report(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("run") / "report"
+    assert main(["run", "--preset", "quick", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def test_run_quick_writes_every_report_file(quick_report: Path, capsys) -> None:
+    for name in ("index.html", "report.md", "results.json", "results.csv"):
+        assert (quick_report / name).stat().st_size > 0
+    figs = {p.name for p in (quick_report / "figures").glob("*.png")}
+    assert {"error_vs_lookahead.png", "trajectories.png", "mapping_rmse.png", "glove_pca.png"} <= figs
+    html = (quick_report / "index.html").read_text()
+    for section in ("verdict", "paper", "tables", "trajectories", "objects", "mapping", "pca", "timing", "delay"):
+        assert f'id="{section}"' in html, section
+    assert "http://" not in html.replace("http://www.w3.org", "")  # self-contained: no network
+
+
+def test_results_json_is_valid_against_its_schema(quick_report: Path) -> None:
+    jsonschema = pytest.importorskip("jsonschema")
+    doc = json.loads((quick_report / "results.json").read_text())
+    jsonschema.validate(doc, json.loads(SCHEMA.read_text()))
+    models = {(r["model"], r["stream"]) for r in doc["rows"]}
+    for want in [("Persistence", "vis"), ("IMM", "kin"), ("IMMFusion", "both"), ("Encoder", "vis"),
+                 ("Encoder", "kin"), ("StackingEnsemble", "both"), ("StackingMixed", "both")]:
+        assert want in models, want
+    assert doc["mapping"]["rmse"].keys() == {"MappingNet", "RidgeMapping", "FingertipRetargeter"}
+    assert doc["pca"]["knee"] == 6
+
+
+def test_non_empty_out_is_refused_before_any_work(tmp_path: Path, capsys) -> None:
+    (tmp_path / "keep.txt").write_text("mine")
+    assert main(["run", "--preset", "quick", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "--force" in err and len(err.strip().splitlines()) == 1
+    assert (tmp_path / "keep.txt").read_text() == "mine"
+
+
+def test_bad_options_exit_2(tmp_path: Path, capsys) -> None:
+    assert main(["run", "--lookahead", "1,x", "--out", str(tmp_path / "o")]) == 2
+    assert "--lookahead" in capsys.readouterr().err
+    assert main(["evaluate", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_evaluate_a_single_csv_session(tmp_path: Path, capsys) -> None:
+    # what extract-video writes: t, psi (smoothed psi_vis), psi_vis; no joints
+    rng = np.random.default_rng(0)
+    t = np.arange(1200) / 30.0
+    psi = 0.5 * np.tanh(2 * np.sin(0.3 * t))
+    vis = psi + rng.normal(0, 0.004, t.size)
+    vis[rng.random(t.size) < 0.03] = np.nan
+    Session(t=t, psi=np.where(np.isfinite(vis), psi, np.nan), psi_vis=vis, name="video").to_csv(tmp_path / "v.csv")
+    out = tmp_path / "rep"
+    code = main(["evaluate", str(tmp_path / "v.csv"), "--preset", "quick", "--out", str(out), "--quiet",
+                 "--models", "Persistence,KalmanCV,IMM,Encoder"])
+    assert code == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert {r["stream"] for r in doc["rows"]} == {"vis"}
+    reasons = " ".join(s["reason"] for s in doc["skipped"])
+    assert "q_arh" in reasons  # kin and fk streams skipped, with the reason
