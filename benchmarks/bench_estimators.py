@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from estimators import (  # noqa: E402
+from estimators import (
     Backend,
     IMMFusion,
     IMMPredictor,

@@ -34,10 +34,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import torch  # noqa: E402
+import torch
 
-from estimators import Series  # noqa: E402
-from models import (  # noqa: E402
+from estimators import Series
+from models import (
     EncoderPredictor,
     Preset,
     TrainConfig,

@@ -157,7 +157,7 @@ class SequentialKalmanFilter(KalmanFilter):
         self.nis = _NAN
         self._seq_log_likelihood = _NAN
 
-    def update(self, z, R=None, H=None):  # noqa: ANN001, ANN201 - filterpy's signature
+    def update(self, z, R=None, H=None):
         if z is None:
             self.nis = _NAN
             self._seq_log_likelihood = _NAN

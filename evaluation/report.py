@@ -127,8 +127,14 @@ def _figures(results: Results) -> dict[str, bytes]:
         for model, stream in keys:
             rs = sorted((r for r in rows if (r["model"], r["stream"]) == (model, stream)), key=lambda r: r["lookahead"])
             ms = [r["lookahead"] for r in rs]
-            ax.plot(ms, [r["rmse_deg"] for r in rs], marker="o", ms=3,
-                    ls="-" if rs[0]["family"] == "learned" else "--", label=f"{model}/{stream}")
+            ax.plot(
+                ms,
+                [r["rmse_deg"] for r in rs],
+                marker="o",
+                ms=3,
+                ls="-" if rs[0]["family"] == "learned" else "--",
+                label=f"{model}/{stream}",
+            )
         ax.set_xlabel("lookahead m (frames)")
         ax.set_ylabel("test RMSE (deg)")
         ax.set_title("Error against lookahead")
@@ -136,7 +142,9 @@ def _figures(results: Results) -> dict[str, bytes]:
         save("error_vs_lookahead.png", fig)
 
     # trajectories of the leading models and IMM mode probabilities
-    m_show = str(min(results.statistics, key=int)) if results.statistics else None
+    # show the lookahead that compensates the link delay (else the smallest one)
+    delay_m = [str(e["lookahead"]) for e in results.delay.get("entries", []) if str(e["lookahead"]) in results.traces]
+    m_show = delay_m[0] if delay_m else (str(min(results.statistics, key=int)) if results.statistics else None)
     tr = results.traces.get(m_show) if m_show else None
     if tr is not None:
         m = int(m_show)
@@ -146,8 +154,13 @@ def _figures(results: Results) -> dict[str, bytes]:
         modes = tr.get("modes", {})
         mode_key = next((k for k in ("IMM/vis", "IMM/fk", "IMM/kin") if k in modes), next(iter(modes), None))
         nrows = 2 if mode_key else 1
-        fig, axes = plt.subplots(nrows, 1, figsize=(8, 4.8 if nrows == 2 else 3.2), sharex=True,
-                                 gridspec_kw={"height_ratios": [3, 1][:nrows]})
+        fig, axes = plt.subplots(
+            nrows,
+            1,
+            figsize=(8, 4.8 if nrows == 2 else 3.2),
+            sharex=True,
+            gridspec_kw={"height_ratios": [3, 1][:nrows]},
+        )
         axes = np.atleast_1d(axes)
         t, psi = np.asarray(tr["t"]), np.asarray(tr["psi"])
         axes[0].plot(t, np.degrees(psi), color="k", lw=1.6, label="ψ (reference)")
@@ -208,7 +221,11 @@ def _paper_table(results: Results) -> list[dict[str, str]]:
     for key, paper in PAPER_TABLE2.items():
         model, stream = PAPER_ROWS[key]
         ours = next(
-            (r for r in results.rows if r["lookahead"] == m and r["object"] == "all" and r["model"] == model and r["stream"] == stream),
+            (
+                r
+                for r in results.rows
+                if r["lookahead"] == m and r["object"] == "all" and r["model"] == model and r["stream"] == stream
+            ),
             None,
         )
         out.append(
@@ -252,7 +269,9 @@ def _model_rows(results: Results, m: int, obj: str = "all") -> list[dict[str, st
 def _timing_rows(results: Results) -> list[dict[str, str]]:
     m = min((r["lookahead"] for r in results.rows), default=None)
     out = []
-    for r in sorted((r for r in results.rows if r["lookahead"] == m and r["object"] == "all"), key=lambda r: r["step_us_p50"]):
+    for r in sorted(
+        (r for r in results.rows if r["lookahead"] == m and r["object"] == "all"), key=lambda r: r["step_us_p50"]
+    ):
         out.append(
             {
                 "model": f"{r['model']}/{r['stream']}",
@@ -270,24 +289,51 @@ def _markdown(ctx: dict[str, Any]) -> str:
     L = [f"# teleop-intent report: {ctx['dataset']['name']}", ""]
     L += [f"- {k}: {v}" for k, v in ctx["summary"]]
     L += ["", "## Verdict", ""] + [f"- {s}" for s in ctx["verdict"]]
-    L += ["", "## Paper's Table 2 beside ours (test MSE / MAE on min-max normalised ψ, m = 1)", "",
-          "| | model here | paper MSE | ours MSE | paper MAE | ours MAE |", "|---|---|---|---|---|---|"]
-    L += [f"| {r['label']} | {r['ours_model']} | {r['paper_mse']} | {r['ours_mse']} | {r['paper_mae']} | {r['ours_mae']} |"
-          for r in ctx["paper"]]
+    L += [
+        "",
+        "## Paper's Table 2 beside ours (test MSE / MAE on min-max normalised ψ, m = 1)",
+        "",
+        "| | model here | paper MSE | ours MSE | paper MAE | ours MAE |",
+        "|---|---|---|---|---|---|",
+    ]
+    L += [
+        f"| {r['label']} | {r['ours_model']} | {r['paper_mse']} | {r['ours_mse']} | {r['paper_mae']} | {r['ours_mae']} |"
+        for r in ctx["paper"]
+    ]
     for block in ctx["tables"]:
-        L += ["", f"## m = {block['m']} ({block['ms']:.0f} ms ahead), all objects", "",
-              "| model | RMSE (deg) | MSE (rad²) | 95 % CI | MAE (rad) | MSE norm | MAE norm | skill | cover95 | n | in MCS |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
-        L += [f"| {r['model']} | {r['rmse_deg']} | {r['mse']} | {r['ci']} | {r['mae']} | {r['mse_norm']} | {r['mae_norm']}"
-              f" | {r['skill']} | {r['coverage']} | {r['n']} | {r['mcs']} |" for r in block["rows"]]
-    L += ["", "## Timing (per step through `step`, batch 1, one thread)", "",
-          "| model | fit (s) | p50 (µs) | p99 (µs) | frames/s (series) | params |", "|---|---|---|---|---|---|"]
-    L += [f"| {r['model']} | {r['fit_s']} | {r['p50']} | {r['p99']} | {r['throughput']} | {r['params']} |" for r in ctx["timing"]]
+        L += [
+            "",
+            f"## m = {block['m']} ({block['ms']:.0f} ms ahead), all objects",
+            "",
+            "| model | RMSE (deg) | MSE (rad²) | 95 % CI | MAE (rad) | MSE norm | MAE norm | skill | cover95 | n | in MCS |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        L += [
+            f"| {r['model']} | {r['rmse_deg']} | {r['mse']} | {r['ci']} | {r['mae']} | {r['mse_norm']} | {r['mae_norm']}"
+            f" | {r['skill']} | {r['coverage']} | {r['n']} | {r['mcs']} |"
+            for r in block["rows"]
+        ]
+    L += [
+        "",
+        "## Timing (per step through `step`, batch 1, one thread)",
+        "",
+        "| model | fit (s) | p50 (µs) | p99 (µs) | frames/s (series) | params |",
+        "|---|---|---|---|---|---|",
+    ]
+    L += [
+        f"| {r['model']} | {r['fit_s']} | {r['p50']} | {r['p99']} | {r['throughput']} | {r['params']} |"
+        for r in ctx["timing"]
+    ]
     L += ["", "## Delay analysis", ""]
     for e in ctx["delay"]["entries"]:
         top = e["models"][:3]
-        L.append(f"- {e['delay_ms']:.1f} ms → m = {e['lookahead']}: " + "; ".join(
-            f"{x['model']}/{x['stream']} RMSE {x['rmse_deg']:.2f}° for {x['compute_ms']:.3f} ms of compute" for x in top))
+        L.append(
+            f"- {e['delay_ms']:.1f} ms → m = {e['lookahead']}: "
+            + "; ".join(
+                f"{x['model']}/{x['stream']} RMSE {x['rmse_deg']:.2f}° for {x['compute_ms']:.3f} ms of compute"
+                for x in top
+            )
+        )
     if ctx["skipped"]:
         L += ["", "## Skipped", ""] + [f"- {s['model']} ({s['stream']}): {s['reason']}" for s in ctx["skipped"]]
     L += ["", "## Figures", ""] + [f"![{n}](figures/{n})" for n in ctx["figure_names"]]
@@ -298,7 +344,10 @@ def _context(results: Results, figs: dict[str, bytes]) -> dict[str, Any]:
     ds = results.dataset
     fps = ds["fps"]
     summary = [
-        ("dataset", f"{ds['name']} — {ds['task_sessions']} task sessions of {ds['sessions']}, objects {', '.join(ds['objects'])}, {fps:g} fps"),
+        (
+            "dataset",
+            f"{ds['name']} — {ds['task_sessions']} task sessions of {ds['sessions']}, objects {', '.join(ds['objects'])}, {fps:g} fps",
+        ),
         ("split", f"{ds['split']} (0.8 / 0.1 / 0.1), gap {ds['gap']} frames; frames per part {ds['frames']}"),
         ("test data", ds["test_dataset"] or "the test part of the same dataset"),
         ("scoring window W", f"{results.window} frames (every model scored on the same samples)"),
@@ -306,7 +355,10 @@ def _context(results: Results, figs: dict[str, bytes]) -> dict[str, Any]:
         ("lookaheads", ", ".join(str(m) for m in results.config["lookaheads_run"])),
         ("streams", ", ".join(results.streams["used"])),
         ("ψ range (train)", f"{math.degrees(ds['psi_train_range']):.1f}° (the min-max scale of the normalised scores)"),
-        ("machine", f"{results.machine.get('cpu')} ({results.machine.get('cores')} cores), Python {results.machine.get('python')}"),
+        (
+            "machine",
+            f"{results.machine.get('cpu')} ({results.machine.get('cores')} cores), Python {results.machine.get('python')}",
+        ),
         ("wall time", f"{results.wall_s:.1f} s"),
     ]
     tables = [
@@ -375,7 +427,9 @@ def write_report(results: Results, out: str | Path, *, force: bool = False) -> P
             w = csv.DictWriter(fh, fieldnames=list(ROW_FIELDS))
             w.writeheader()
             for r in results.rows:
-                w.writerow({k: ("" if (isinstance(r[k], float) and not math.isfinite(r[k])) else r[k]) for k in ROW_FIELDS})
+                w.writerow(
+                    {k: ("" if (isinstance(r[k], float) and not math.isfinite(r[k])) else r[k]) for k in ROW_FIELDS}
+                )
         if out.exists():
             old = out.with_name(f".{out.name}.old")
             shutil.rmtree(old, ignore_errors=True)

@@ -182,9 +182,7 @@ def _selected(specs: list[ModelSpec], names: Sequence[str]) -> list[ModelSpec]:
     known = {s.name for s in specs} | {s.key for s in specs}
     bad = [n for n in names if n not in known]
     if bad:
-        raise ValueError(
-            f"--models: unknown {', '.join(bad)}; valid: {', '.join(sorted({s.name for s in specs}))}"
-        )
+        raise ValueError(f"--models: unknown {', '.join(bad)}; valid: {', '.join(sorted({s.name for s in specs}))}")
     return [s for s in specs if s.name in names or s.key in names]
 
 
@@ -238,7 +236,11 @@ def run_benchmark(
     t_start = time.perf_counter()
     fps = dataset.fps
     context: dict[str, Any] = {
-        "preset": config.preset, "seed": config.seed, "device": config.device, "fps": fps, "fitted": {},
+        "preset": config.preset,
+        "seed": config.seed,
+        "device": config.device,
+        "fps": fps,
+        "fitted": {},
         "kin_factory": _kin_factory(config),
     }
     specs, missing = default_specs(context)
@@ -257,14 +259,13 @@ def run_benchmark(
     learned_m = (
         set(config.learned_lookaheads)
         if config.learned_lookaheads is not None
-        else set(lookaheads) if config.preset == "paper" else {1, *delay_m}
+        else set(lookaheads)
+        if config.preset == "paper"
+        else {1, *delay_m}
     )
     W = max([config.window] + [s.window for s in specs])
     split = _make_split(task, test_task, config, W, max(lookaheads))
-    log(
-        f"split ({split.mode.value}): {split.summary()} frames; gap {split.gap}; W = {W};"
-        f" lookaheads {lookaheads}"
-    )
+    log(f"split ({split.mode.value}): {split.summary()} frames; gap {split.gap}; W = {W}; lookaheads {lookaheads}")
 
     streams = build_streams(split, kin_factory=context.get("kin_factory"), log=log)
     for k, why in streams.skipped.items():
@@ -284,17 +285,14 @@ def run_benchmark(
     used = sorted({c for s in runnable for c in s.inputs}, key=("vis", "kin", "fk").index)
 
     # the one common sample set per test session and lookahead
-    masks = {
-        m: [scored_mask(s.psi, s.select(*used).z, W, m) for s in streams.test] for m in lookaheads
-    }
+    masks = {m: [scored_mask(s.psi, s.select(*used).z, W, m) for s in streams.test] for m in lookaheads}
     psi_range = _train_range(streams)
 
     rows: list[dict[str, Any]] = []
     statistics: dict[str, Any] = {}
     errors_at: dict[int, dict[str, NDArray[np.float64]]] = {}
     traces: dict[str, Any] = {}
-    plan = [(m, spec) for m in lookaheads for spec in runnable
-            if spec.family is not Family.LEARNED or m in learned_m]
+    plan = [(m, spec) for m in lookaheads for spec in runnable if spec.family is not Family.LEARNED or m in learned_m]
     total = len(plan)
     k = 0
     for m in lookaheads:
@@ -326,8 +324,12 @@ def run_benchmark(
                 e = (yhat - target)[mask]
                 if not np.all(np.isfinite(e)):
                     skipped.append(
-                        {"model": spec.name, "stream": spec.stream,
-                         "reason": f"non-finite predictions on {int(np.sum(~np.isfinite(e)))} scored samples at m={m}"}
+                        {
+                            "model": spec.name,
+                            "stream": spec.stream,
+                            "reason": f"non-finite predictions on {int(np.sum(~np.isfinite(e)))}"
+                            f" scored samples at m={m}",
+                        }
                     )
                     ok = False
                     break
@@ -380,8 +382,13 @@ def run_benchmark(
         skipped=skipped,
         statistics=statistics,
         delay=_delay_table(delays, delay_source, fps, rows),
-        streams={"available": list(streams.streams), "used": used, "skipped": streams.skipped,
-                 "fit_s": streams.fit_s, "accuracy": _stream_accuracy(streams)},
+        streams={
+            "available": list(streams.streams),
+            "used": used,
+            "skipped": streams.skipped,
+            "fit_s": streams.fit_s,
+            "accuracy": _stream_accuracy(streams),
+        },
         traces=traces,
         sections={k: v for k, v in sections.items() if v is not None},
     )
@@ -476,8 +483,12 @@ def _statistics(m: int, errs: dict[str, NDArray], info: dict, config: RunConfig)
     L = np.stack([errs[k] ** 2 for k in keys], axis=1)  # (n, k) squared errors, same samples
     out: dict[str, Any] = {"n": int(L.shape[0])}
     mcs = metrics.model_confidence_set(L, keys, size=config.mcs_size, reps=config.bootstrap_reps, seed=config.seed)
-    out["mcs"] = {"included": list(mcs.included), "excluded": list(mcs.excluded), "pvalues": mcs.pvalues,
-                  "size": mcs.size}
+    out["mcs"] = {
+        "included": list(mcs.included),
+        "excluded": list(mcs.excluded),
+        "pvalues": mcs.pvalues,
+        "size": mcs.size,
+    }
     mse_of = {k: float(np.mean(errs[k] ** 2)) for k in keys}
     out["best"] = min(mse_of, key=mse_of.get)
     fam = {k: info[k]["spec"].family for k in keys}
@@ -500,8 +511,14 @@ def _delay_table(delays: list[float], source: str, fps: float, rows: list[dict])
                 "delay_ms": d,
                 "lookahead": m,
                 "models": [
-                    {"model": r["model"], "stream": r["stream"], "mse": r["mse"], "rmse_deg": r["rmse_deg"],
-                     "step_us_p50": r["step_us_p50"], "compute_ms": r["step_us_p50"] / 1000.0}
+                    {
+                        "model": r["model"],
+                        "stream": r["stream"],
+                        "mse": r["mse"],
+                        "rmse_deg": r["rmse_deg"],
+                        "step_us_p50": r["step_us_p50"],
+                        "compute_ms": r["step_us_p50"] / 1000.0,
+                    }
                     for r in at
                 ],
             }
@@ -535,11 +552,11 @@ def _kin_factory(config: RunConfig) -> Callable[[], Any] | None:
             cfg = preset_config(Preset(config.preset), "kin", seed=config.seed, progress=False, device=config.device)
             self.model = KinRegressor(train_config=cfg)
 
-        def fit(self, q, psi, q_val=None, psi_val=None):  # noqa: ANN001 - thin adapter
+        def fit(self, q, psi, q_val=None, psi_val=None):
             self.model.fit(q, psi, None if q_val is None else (q_val, psi_val))
             return self
 
-        def predict(self, q):  # noqa: ANN001
+        def predict(self, q):
             return self.model.predict(q)
 
     return _Kin
@@ -562,7 +579,9 @@ def _glove_pca(dataset: Dataset) -> dict[str, Any] | None:
 
 def _mapping_section(dataset: Dataset, config: RunConfig, log: Callable[[str], None]) -> dict[str, Any] | None:
     """MappingNet, ridge and the fingertip retargeter on the same held-out glove/Allegro pairs."""
-    pairs = [s for s in dataset.sessions if s.meta.get("kind") == "mapping" and s.q_dhg is not None and s.q_arh is not None]
+    pairs = [
+        s for s in dataset.sessions if s.meta.get("kind") == "mapping" and s.q_dhg is not None and s.q_arh is not None
+    ]
     if not pairs:
         pairs = [s for s in _task_sessions(dataset) if s.q_dhg is not None and s.q_arh is not None]
     if not pairs:

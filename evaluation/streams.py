@@ -62,9 +62,7 @@ class StreamSet:
         return {"train": self.train, "val": self.val, "test": self.test}
 
 
-def session_series(
-    session: Session, columns: dict[str, NDArray[np.float64]] | None = None
-) -> Series:
+def session_series(session: Session, columns: dict[str, NDArray[np.float64]] | None = None) -> Series:
     """A ``Series`` of one session: ``vis`` from ``psi_vis`` plus any given stream columns."""
     cols: dict[str, NDArray[np.float64]] = {}
     if session.psi_vis is not None:

@@ -186,5 +186,5 @@ class NetworkModel:
 
         return load_checkpoint(path, expect=cls)  # type: ignore[return-value]
 
-    def _after_load(self) -> None:  # noqa: B027
+    def _after_load(self) -> None:
         """Hook run once weights and scalers are restored (e.g. reset per-session state)."""

@@ -350,7 +350,8 @@ def compare_mappings(
     ridge.fit(g_tr, a_tr)
     fit_s = time.perf_counter() - t0
     rj, r = _rmse(ridge.predict(g_te), a_te)
-    scores.append(MappingScore("RidgeMapping", rj, r, _per_frame_us(ridge.predict, g_te, timing_frames), 0.0 + fit_s, len(g_te)))
+    us = _per_frame_us(ridge.predict, g_te, timing_frames)
+    scores.append(MappingScore("RidgeMapping", rj, r, us, fit_s, len(g_te)))
 
     rt = retargeter or FingertipRetargeter()
     pred = np.concatenate([rt.retarget(g) for g, _ in te])

@@ -37,8 +37,15 @@ def test_results_json_is_valid_against_its_schema(quick_report: Path) -> None:
     doc = json.loads((quick_report / "results.json").read_text())
     jsonschema.validate(doc, json.loads(SCHEMA.read_text()))
     models = {(r["model"], r["stream"]) for r in doc["rows"]}
-    for want in [("Persistence", "vis"), ("IMM", "kin"), ("IMMFusion", "both"), ("Encoder", "vis"),
-                 ("Encoder", "kin"), ("StackingEnsemble", "both"), ("StackingMixed", "both")]:
+    for want in [
+        ("Persistence", "vis"),
+        ("IMM", "kin"),
+        ("IMMFusion", "both"),
+        ("Encoder", "vis"),
+        ("Encoder", "kin"),
+        ("StackingEnsemble", "both"),
+        ("StackingMixed", "both"),
+    ]:
         assert want in models, want
     assert doc["mapping"]["rmse"].keys() == {"MappingNet", "RidgeMapping", "FingertipRetargeter"}
     assert doc["pca"]["knee"] == 6
@@ -67,8 +74,19 @@ def test_evaluate_a_single_csv_session(tmp_path: Path, capsys) -> None:
     vis[rng.random(t.size) < 0.03] = np.nan
     Session(t=t, psi=np.where(np.isfinite(vis), psi, np.nan), psi_vis=vis, name="video").to_csv(tmp_path / "v.csv")
     out = tmp_path / "rep"
-    code = main(["evaluate", str(tmp_path / "v.csv"), "--preset", "quick", "--out", str(out), "--quiet",
-                 "--models", "Persistence,KalmanCV,IMM,Encoder"])
+    code = main(
+        [
+            "evaluate",
+            str(tmp_path / "v.csv"),
+            "--preset",
+            "quick",
+            "--out",
+            str(out),
+            "--quiet",
+            "--models",
+            "Persistence,KalmanCV,IMM,Encoder",
+        ]
+    )
     assert code == 0
     doc = json.loads((out / "results.json").read_text())
     assert {r["stream"] for r in doc["rows"]} == {"vis"}

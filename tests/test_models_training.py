@@ -113,7 +113,8 @@ def test_early_stopping_restores_the_best_weights():
 
 def test_no_early_stopping_runs_every_epoch_and_keeps_the_last_weights():
     q, psi = kin_data()
-    res = KinRegressor(KinConfig((8,)), replace(FAST, epochs=5)).fit(q[:200], psi[:200], val=(q[200:], psi[200:])).train_result_
+    kin = KinRegressor(KinConfig((8,)), replace(FAST, epochs=5))
+    res = kin.fit(q[:200], psi[:200], val=(q[200:], psi[200:])).train_result_
     assert res.epochs_run == 5 and not res.stopped_early and not res.restored_best
     assert len(res.train_loss) == len(res.val_loss) == 5
 

@@ -27,8 +27,15 @@ def make_dataset(name: str = "tiny", n_sessions: int = 4, seed: int = 0, n: int 
         vis[rng.random(n) < 0.05] = np.nan
         q = 0.6 + 0.3 * np.outer(psi, rng.uniform(-1, 1, 16)) + rng.normal(0, 0.01, (n, 16))
         sessions.append(
-            Session(t=t, psi=psi, psi_vis=vis, q_arh=np.clip(q, 0.27, 1.1),
-                    object=("cuboid", "sphere")[i % 2], name=f"{name}{i}", meta={"delay_ms": 90.0})
+            Session(
+                t=t,
+                psi=psi,
+                psi_vis=vis,
+                q_arh=np.clip(q, 0.27, 1.1),
+                object=("cuboid", "sphere")[i % 2],
+                name=f"{name}{i}",
+                meta={"delay_ms": 90.0},
+            )
         )
     return Dataset(name, 30.0, tuple(sessions))
 
@@ -97,7 +104,9 @@ def test_test_dataset_is_never_used_for_fitting() -> None:
     Spy.seen = []
     other = make_dataset("other", n_sessions=2, seed=5)
     res = run_benchmark(
-        make_dataset(), RunConfig(models=("Spy", "Persistence"), **FAST), test_dataset=other,
+        make_dataset(),
+        RunConfig(models=("Spy", "Persistence"), **FAST),
+        test_dataset=other,
         extra_specs=[SPY],
     )
     assert Spy.seen and not any(name.startswith("other") for name in Spy.seen)

@@ -21,11 +21,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from estimators.vision import ArucoAngleEstimator
-from kinematics import DEXMO_JOINTS
-
 from evaluation.dataset import Session
 from evaluation.synthetic.config import SessionKind, WorldConfig
 from evaluation.synthetic.world import World, session_seeds, session_specs
+from kinematics import DEXMO_JOINTS
 
 __all__ = ["draw_frame", "draw_session", "make_figures"]
 

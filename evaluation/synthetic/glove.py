@@ -18,10 +18,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematics import glove_limits
-
 from evaluation.synthetic.config import GloveConfig, ObjectConfig
 from evaluation.synthetic.signals import ou_process
+from kinematics import glove_limits
 
 __all__ = ["Hand"]
 

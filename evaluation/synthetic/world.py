@@ -44,8 +44,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from estimators.vision import ArucoAngleEstimator
-from kinematics import AllegroHand, grasp_angle
-
 from evaluation.dataset import Dataset, Session, load_dataset, save_dataset
 from evaluation.synthetic.camera import Camera, draw_effects
 from evaluation.synthetic.config import (
@@ -61,12 +59,13 @@ from evaluation.synthetic.inhand import object_angle
 from evaluation.synthetic.operator import intent_trajectory, random_pose_activations
 from evaluation.synthetic.robot import draw_link, robot_response
 from evaluation.synthetic.signals import ou_process
+from kinematics import AllegroHand, grasp_angle
 
 __all__ = [
     "GENERATOR",
     "SessionSpec",
-    "World",
     "WorkerStartError",
+    "World",
     "session_seeds",
     "session_specs",
     "simulate_dataset",
@@ -356,7 +355,7 @@ class World:
             "occluded_fraction": round(float(np.mean(fx.occluded > 0)), 4),
             "slip_deg_max": round(math.degrees(float(np.max(np.abs(motion.slip)))), 3),
             "tremor_hz": round(intent.tremor_hz, 3),
-            "goals": int(len(intent.goals)),
+            "goals": len(intent.goals),
             "duration_s": round(float(t[-1]), 6),
         }
         if video is not None:
