@@ -32,6 +32,8 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_estimators.py
+	$(PY) benchmarks/bench_models.py
+	$(PY) benchmarks/bench_vision.py
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) build *.egg-info .pytest_cache .hypothesis
