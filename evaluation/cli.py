@@ -214,8 +214,12 @@ def _run_config(args: argparse.Namespace):
 
 
 def _check_out(out: Path, force: bool) -> None:
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
-        raise CLIError(f"--out: {out} exists and is not empty; pass --force to replace it")
+    from evaluation._io import refuse_non_empty
+
+    try:
+        refuse_non_empty(out, force, "pass --force to replace it")
+    except FileExistsError as exc:
+        raise CLIError(f"--out: {exc}") from None
 
 
 def _show(results, out: Path, quiet: bool) -> None:

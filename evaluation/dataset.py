@@ -29,8 +29,6 @@ import io
 import json
 import math
 import os
-import shutil
-import tempfile
 import warnings
 import zipfile
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -40,6 +38,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from evaluation._io import atomic_file, atomic_folder, refuse_non_empty
 
 __all__ = [
     "ARRAY_KEYS",
@@ -246,7 +246,7 @@ class Session:
     def to_npz(self, path: str | os.PathLike[str]) -> Path:
         """Write the session as ``.npz`` (atomically: temporary file, then rename)."""
         path = Path(path)
-        with _atomic_file(path) as tmp:
+        with atomic_file(path) as tmp:
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, **self.arrays())
         return path
@@ -323,7 +323,7 @@ class Session:
         if self.psi_vis is not None:
             blocks.append(self.psi_vis[:, None])
         table = np.concatenate(blocks, axis=1)  # (N, columns without object)
-        with _atomic_file(path) as tmp:
+        with atomic_file(path) as tmp:
             with open(tmp, "w", newline="", encoding="utf-8") as fh:
                 for line in comments:
                     for part in str(line).splitlines() or [""]:
@@ -611,11 +611,8 @@ def save_dataset(
         meta = dict(meta or {})
     name = name or path.name
     Dataset(name=name, fps=fps, sessions=tuple(sessions))  # validates names and fps
-    if path.exists() and (not path.is_dir() or any(path.iterdir())) and not overwrite:
-        raise FileExistsError(f"{path} exists and is not empty; pass overwrite=True (CLI: --force)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
-    try:
+    refuse_non_empty(path, overwrite, "pass overwrite=True (CLI: --force)")
+    with atomic_folder(path) as tmp:
         entries = []
         for s in sessions:
             file = f"{_safe_stem(s.name)}.npz"
@@ -629,17 +626,6 @@ def save_dataset(
             "meta": _jsonable(meta),
         }
         (tmp / "dataset.json").write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
-        if path.exists():
-            old = path.with_name(f".{path.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            path.rename(old)
-            tmp.rename(path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return path
 
 
@@ -730,23 +716,3 @@ def _read_npz(path: Path) -> dict[str, NDArray[Any]]:
                     src, key, f"cannot be read as an array ({type(exc).__name__}: {exc})"
                 ) from exc
     return out
-
-
-class _atomic_file:
-    """Context manager: yields a temporary path beside ``path``; renames it into place on success."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-
-    def __enter__(self) -> Path:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, name = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
-        os.close(fd)
-        self.tmp = Path(name)
-        return self.tmp
-
-    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
-        if exc_type is None:
-            os.replace(self.tmp, self.path)
-        else:
-            self.tmp.unlink(missing_ok=True)

@@ -15,13 +15,12 @@ import csv
 import io
 import json
 import math
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from evaluation._io import atomic_folder, refuse_non_empty
 from evaluation.runner import ROW_FIELDS, Results
 
 __all__ = ["PAPER_TABLE2", "jsonable", "verdict", "write_report"]
@@ -402,8 +401,7 @@ def write_report(results: Results, out: str | Path, *, force: bool = False) -> P
     import jinja2
 
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
-        raise FileExistsError(f"{out} exists and is not empty; pass --force to replace it")
+    refuse_non_empty(out, force, "pass --force to replace it")
     figs = _figures(results)
     ctx = _context(results, figs)
     env = jinja2.Environment(
@@ -412,9 +410,7 @@ def write_report(results: Results, out: str | Path, *, force: bool = False) -> P
         undefined=jinja2.StrictUndefined,
     )
     html = env.get_template("report.html.j2").render(**ctx)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
-    try:
+    with atomic_folder(out) as tmp:
         (tmp / "figures").mkdir()
         for name, data in figs.items():
             (tmp / "figures" / name).write_bytes(data)
@@ -430,15 +426,4 @@ def write_report(results: Results, out: str | Path, *, force: bool = False) -> P
                 w.writerow(
                     {k: ("" if (isinstance(r[k], float) and not math.isfinite(r[k])) else r[k]) for k in ROW_FIELDS}
                 )
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
