@@ -53,6 +53,11 @@ def jsonable(obj: Any) -> Any:
     return obj
 
 
+def _delay_label(entry: dict[str, Any]) -> str:
+    lo, hi = entry["delay_ms_min"], entry["delay_ms_max"]
+    return f"{lo:.1f} ms" if lo == hi else f"{lo:.1f}–{hi:.1f} ms ({len(entry['delays_ms'])} delays)"
+
+
 def _fmt(v: Any, spec: str = ".4g") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "–"
@@ -327,7 +332,7 @@ def _markdown(ctx: dict[str, Any]) -> str:
     for e in ctx["delay"]["entries"]:
         top = e["models"][:3]
         L.append(
-            f"- {e['delay_ms']:.1f} ms → m = {e['lookahead']}: "
+            f"- {_delay_label(e)} → m = {e['lookahead']}: "
             + "; ".join(
                 f"{x['model']}/{x['stream']} RMSE {x['rmse_deg']:.2f}° for {x['compute_ms']:.3f} ms of compute"
                 for x in top
@@ -381,6 +386,7 @@ def _context(results: Results, figs: dict[str, bytes]) -> dict[str, Any]:
         "per_object_m": m0,
         "timing": _timing_rows(results),
         "delay": results.delay,
+        "delay_labels": [_delay_label(e) for e in results.delay.get("entries", [])],
         "skipped": results.skipped,
         "stream_acc": stream_acc,
         "sections": results.sections,

@@ -502,13 +502,19 @@ def _statistics(m: int, errs: dict[str, NDArray], info: dict, config: RunConfig)
 
 
 def _delay_table(delays: list[float], source: str, fps: float, rows: list[dict]) -> dict[str, Any]:
-    entries = []
+    """One entry per lookahead m = ceil(D · fps) that the delays D need, with every model's
+    error there (best first) and the compute its step adds."""
+    by_m: dict[int, list[float]] = {}
     for d in delays:
-        m = max(1, math.ceil(d / 1000.0 * fps - 1e-9))
+        by_m.setdefault(max(1, math.ceil(d / 1000.0 * fps - 1e-9)), []).append(d)
+    entries = []
+    for m, ds in sorted(by_m.items()):
         at = sorted((r for r in rows if r["lookahead"] == m and r["object"] == "all"), key=lambda r: r["mse"])
         entries.append(
             {
-                "delay_ms": d,
+                "delays_ms": sorted(ds),
+                "delay_ms_min": min(ds),
+                "delay_ms_max": max(ds),
                 "lookahead": m,
                 "models": [
                     {

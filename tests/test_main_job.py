@@ -92,3 +92,23 @@ def test_evaluate_a_single_csv_session(tmp_path: Path, capsys) -> None:
     assert {r["stream"] for r in doc["rows"]} == {"vis"}
     reasons = " ".join(s["reason"] for s in doc["skipped"])
     assert "q_arh" in reasons  # kin and fk streams skipped, with the reason
+
+
+TIMING_KEYS = {"fit_s", "step_us_p50", "step_us_p99", "series_per_s", "wall_s", "simulation_s", "call_us", "compute_ms"}
+
+
+def _without_timing(obj):
+    if isinstance(obj, dict):
+        return {k: _without_timing(v) for k, v in obj.items() if k not in TIMING_KEYS}
+    if isinstance(obj, list):
+        return [_without_timing(v) for v in obj]
+    return obj
+
+
+def test_same_seed_and_preset_give_the_same_results_but_timing(quick_report: Path, tmp_path: Path) -> None:
+    again = tmp_path / "again"
+    assert main(["run", "--preset", "quick", "--out", str(again), "--quiet"]) == 0
+    a = json.loads((quick_report / "results.json").read_text())
+    b = json.loads((again / "results.json").read_text())
+    assert _without_timing(a) == _without_timing(b)
+    assert a["rows"][0]["step_us_p50"] is not None  # the timing fields are there, just not compared
