@@ -573,6 +573,10 @@ class FastIMM:
         means = []
         variances = []
         for j in rng:
+            if cm[j] == 0.0:  # a mode predicted impossible (μ underflow with m = 0): no weight
+                means.append(0.0)
+                variances.append(0.0)
+                continue
             a0, a1, a2 = self.a[j]
             w = [Mm[i][j] * mu[i] / cm[j] for i in rng]
             proj = []

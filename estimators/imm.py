@@ -250,6 +250,10 @@ class _FilterpyIMM:
         cm = mu @ self.Mm  # c̄ᵐ_j = Σ_i μ_i Mᵐ_ij
         means, variances = [], []
         for j, (F, Q) in enumerate(zip(self.Fs, self.Qs)):
+            if cm[j] == 0.0:  # a mode predicted impossible (μ underflow with m = 0): no weight
+                means.append(0.0)
+                variances.append(0.0)
+                continue
             w = self.Mm[:, j] * mu / cm[j]  # ωᵐ_ij
             x = sum(wi * f.x for wi, f in zip(w, imm.filters))
             P = sum(wi * (np.outer(f.x - x, f.x - x) + f.P) for wi, f in zip(w, imm.filters))
