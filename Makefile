@@ -31,8 +31,7 @@ lint: $(STAMP)
 	$(PY) -m ruff check .
 
 bench: $(STAMP)
-	$(PY) benchmarks/bench_estimators.py
-	$(PY) benchmarks/bench_models.py
+	$(PY) benchmarks/bench_estimators.py --with-models
 	$(PY) benchmarks/bench_vision.py
 
 clean:

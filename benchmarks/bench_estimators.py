@@ -282,6 +282,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--lookahead", type=int, default=3, help="m, frames (default 3)")
     parser.add_argument("--steps", type=int, default=None, help="timed steps per estimator")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    parser.add_argument(
+        "--with-models", action="store_true",
+        help="then the learned models' table (benchmarks/bench_models.py) in the same process",
+    )
     args = parser.parse_args(argv)
     args.steps = args.steps or (300 if args.quick else 3000)
     args.train, args.train_frames = (3, 600) if args.quick else (10, 1500)
@@ -293,6 +297,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.json.write_text(
             json.dumps({"machine": info, "rows": [asdict(r) for r in rows]}, indent=2)
         )
+    if args.with_models:  # the encoder and the whole paper pipeline, timed the same way
+        import runpy
+
+        bench_models = runpy.run_path(str(Path(__file__).with_name("bench_models.py")))
+        print()
+        bench_models["main"](["--steps", "500"] if args.quick else [])
     return 0
 
 
