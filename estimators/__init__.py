@@ -8,12 +8,20 @@ from estimators._common import FilterTrace
 from estimators._models import Backend, MotionModel
 from estimators.fusion import IMMFusion, KalmanFusion
 from estimators.imm import IMMConfig, IMMPredictor
-from estimators.interface import BasePredictor, NotFittedError, Predictor, Series, Stream
+from estimators.interface import (
+    MAX_ABS_OBSERVATION,
+    BasePredictor,
+    NotFittedError,
+    Predictor,
+    Series,
+    Stream,
+)
 from estimators.kalman import KalmanConfig, KalmanPredictor
 from estimators.persistence import Persistence
 from estimators.vision import ArucoAngleEstimator, VisionError
 
 __all__ = [
+    "MAX_ABS_OBSERVATION",
     "ArucoAngleEstimator",
     "Backend",
     "BasePredictor",

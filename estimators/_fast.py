@@ -30,7 +30,8 @@ __all__ = ["FastIMM", "FastKalman", "pack_f", "pack_q", "pack_state", "unpack_st
 
 #: log(2π), for the Gaussian log-likelihood of an innovation.
 LOG_2PI = math.log(2.0 * math.pi)
-#: The smallest likelihood a mode may have (filterpy's floor, so that a mode never dies).
+#: The smallest likelihood a mode may have relative to the most likely mode's (filterpy's floor,
+#: applied to the ratio since the posteriors are formed in log space), so that a mode never dies.
 LIKELIHOOD_FLOOR = sys.float_info.min
 _NAN = float("nan")
 
@@ -153,12 +154,7 @@ def _psi_forecast(s: State, a: tuple[float, float, float], qm: float) -> tuple[f
     x0, x1, x2, p00, p01, p02, p11, p12, p22 = s
     a0, a1, a2 = a
     mean = a0 * x0 + a1 * x1 + a2 * x2
-    var = (
-        a0 * (a0 * p00 + 2.0 * (a1 * p01 + a2 * p02))
-        + a1 * (a1 * p11 + 2.0 * a2 * p12)
-        + a2 * a2 * p22
-        + qm
-    )
+    var = a0 * (a0 * p00 + 2.0 * (a1 * p01 + a2 * p02)) + a1 * (a1 * p11 + 2.0 * a2 * p12) + a2 * a2 * p22 + qm
     return mean, var
 
 
@@ -226,7 +222,7 @@ class FastKalman:
     def step1(self, z: float) -> float:
         """Predict, update with the one stream's z (NaN = predict only); return ψ̂[n + m]."""
         s = predict(self.s, self.f, self.q)
-        if z == z:  # finite (inf is refused upstream by the dataset format)
+        if z == z:  # not NaN: finite (the predictors refuse ±inf before it gets here)
             s, y, S = update(s, z, self.rs)
             nis = y * y / S
             self.nis = nis
@@ -286,8 +282,11 @@ class FastIMM:
 
     One step is filterpy's ``IMMEstimator.predict`` then ``update``: mix the mode posteriors
     with ω_ij = M_ij μ_i / c̄_j (c̄ = μ M, the predicted mode probabilities), predict each mode
-    from its mixed initial condition, update it, and set μ_j ∝ c̄_j L_j. With no finite stream
-    the step only predicts and μ = c̄.
+    from its mixed initial condition, update it, and set μ_j ∝ c̄_j L_j, formed in log space
+    (L_j / max_k L_k = exp(log L_j − max_k log L_k), floored at ``LIKELIHOOD_FLOOR``): the
+    likelihoods themselves underflow for every mode once an innovation passes about 38 σ
+    (log L < −745), where linear space would return μ = c̄ and drop the measurement. With no
+    finite stream the step only predicts and μ = c̄.
 
     Parameters
     ----------
@@ -496,12 +495,15 @@ class FastIMM:
             # nothing measured: the mode probabilities are the predicted ones
             self.mu = cbar
             return _NAN
-        # μ_j = c̄_j L_j / Σ_k c̄_k L_k (L floored as in filterpy, so no mode's probability is 0)
+        # μ_j = c̄_j L_j / Σ_k c̄_k L_k in log space: with λ = max_k log L_k, L_j e^-λ = e^(log L_j
+        # − λ) is 1 for the best mode, so the sum never underflows (L_j alone does, for every mode,
+        # at a 38 σ innovation); a ratio below float_info.min is floored, so no mode dies
+        top = max(lls)
         post = [0.0] * n
         total = 0.0
         for j in rng:
-            L = math.exp(lls[j])
-            if L == 0.0:
+            L = math.exp(lls[j] - top)
+            if L < LIKELIHOOD_FLOOR:
                 L = LIKELIHOOD_FLOOR
             p = cbar[j] * L
             post[j] = p
@@ -509,12 +511,8 @@ class FastIMM:
         for j in rng:
             post[j] /= total
         self.mu = post
-        # log Σ_j c̄_j L_j, by log-sum-exp so that it does not underflow
-        top = max(lls)
-        acc = 0.0
-        for j in rng:
-            acc += cbar[j] * math.exp(lls[j] - top)
-        return top + math.log(acc)
+        # log Σ_j c̄_j L_j = λ + log Σ_j c̄_j L_j e^-λ (log-sum-exp; the floors add < 1e-300)
+        return top + math.log(total)
 
     def _forecast_mean(self) -> float:
         """ψ̂[n + m] = Σ_j c̄ᵐ_j a_j·x0ᵐ_j = Σ_j Σ_i Mᵐ_ij μ_i a_j·x_i."""
@@ -585,9 +583,7 @@ class FastIMM:
                 x0, x1, x2, p00, p01, p02, p11, p12, p22 = states[i]
                 proj.append(a0 * x0 + a1 * x1 + a2 * x2)
                 spread.append(
-                    a0 * (a0 * p00 + 2.0 * (a1 * p01 + a2 * p02))
-                    + a1 * (a1 * p11 + 2.0 * a2 * p12)
-                    + a2 * a2 * p22
+                    a0 * (a0 * p00 + 2.0 * (a1 * p01 + a2 * p02)) + a1 * (a1 * p11 + 2.0 * a2 * p12) + a2 * a2 * p22
                 )
             mj = sum([w[i] * proj[i] for i in rng])
             vj = sum([w[i] * (spread[i] + (proj[i] - mj) ** 2) for i in rng]) + self.qm[j]

@@ -11,7 +11,10 @@ R is exact (the joint Gaussian factorises); the filterpy backend makes one joint
 finite rows of H and R. The tests check they agree to 1e-9.
 
 A fusion predictor takes a ``Series`` with two columns (``n_streams = 2``), e.g.
-``series.select("vis", "kin")``, and ``step([z_vis, z_kin])``.
+``series.select("vis", "kin")``, and ``step([z_vis, z_kin])``. ``step`` refuses anything but two
+values (a list, tuple or array: ``ValueError`` for the wrong number, ``TypeError`` for a str or
+None), and each value as the single-stream predictors do (``estimators.interface``): both are
+checked before either reaches the filter, so a refused pair leaves the state unchanged.
 """
 
 from __future__ import annotations
@@ -22,16 +25,6 @@ from estimators.imm import IMMPredictor
 from estimators.kalman import KalmanPredictor
 
 __all__ = ["IMMFusion", "KalmanFusion"]
-
-
-def _pair(z: ArrayLike, name: str) -> tuple[float, float]:
-    try:
-        a, b = z  # type: ignore[misc]
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"{name} takes one value per stream at each step, [z_vis, z_kin]; got {z!r}"
-        ) from None
-    return (float(a), float(b))
 
 
 class KalmanFusion(KalmanPredictor):
@@ -48,7 +41,8 @@ class KalmanFusion(KalmanPredictor):
         return f"KalmanFusion{self.model.name}"
 
     def _step(self, z: float | ArrayLike) -> float:
-        return self._engine.step(_pair(z, self.name))
+        # step has checked z (checks_observations): a tuple of two floats, NaN or in bounds
+        return self._engine.step(z)  # type: ignore[arg-type]
 
 
 class IMMFusion(IMMPredictor):
@@ -64,4 +58,4 @@ class IMMFusion(IMMPredictor):
         return "IMMFusion"
 
     def _step(self, z: float | ArrayLike) -> float:
-        return self._engine.step(_pair(z, self.name))
+        return self._engine.step(z)  # type: ignore[arg-type]  # checked by step, as above

@@ -12,7 +12,9 @@ One frame n is the IMM cycle of Bar-Shalom, Li & Kirubarajan (2001, §11.6.6):
 2. mixed initial condition of each mode, x0_j = Σ_i ω_ij x_i,
    P0_j = Σ_i ω_ij (P_i + (x_i − x0_j)(x_i − x0_j)');
 3. each mode predicts from its x0_j, P0_j and updates with the finite observations (Joseph form);
-4. μ_j ∝ c̄_j L_j with L_j the mode's measurement likelihood (NaN observation: μ = c̄).
+4. μ_j ∝ c̄_j L_j with L_j the mode's measurement likelihood (NaN observation: μ = c̄), formed in
+   log space as c̄_j exp(log L_j − max_k log L_k) in both backends: the likelihoods themselves
+   underflow for every mode at a 38 σ innovation, and filterpy's linear-space μ then returns c̄.
 
 The m-step forecast applies the same interaction once over m frames: the modes' predicted
 probabilities c̄ᵐ = μ Mᵐ, mixing weights ωᵐ_ij = Mᵐ_ij μ_i / c̄ᵐ_j, each mode's mixed condition
@@ -22,6 +24,10 @@ filter state and never changes it.
 
 ``mode_probabilities`` (μ after each step, hold/move/accelerate) is the interpretable "is the
 operator moving?" signal of the report.
+
+Inputs are checked as in ``kalman`` (``estimators.interface``): NaN coasts, ±inf, |z| >
+``MAX_ABS_OBSERVATION`` and non-numbers are refused before the filter sees them. Every accepted
+input gives finite outputs and mode probabilities that sum to 1.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import expit, logit
 
 from estimators._common import FilterTrace, check_lookahead
-from estimators._fast import FastIMM, pack_f, pack_q, pack_state, unpack_state
+from estimators._fast import LIKELIHOOD_FLOOR, FastIMM, pack_f, pack_q, pack_state, unpack_state
 from estimators._fitting import (
     fit_chunks,
     has_observations,
@@ -160,11 +166,7 @@ class IMMConfig:
 
 
 def _positive(value: object) -> bool:
-    return (
-        not isinstance(value, bool)
-        and isinstance(value, (int, float))
-        and 0.0 < float(value) < math.inf
-    )
+    return not isinstance(value, bool) and isinstance(value, (int, float)) and 0.0 < float(value) < math.inf
 
 
 def stay_matrix(n: int, p_stay: float) -> NDArray[np.float64]:
@@ -180,7 +182,11 @@ class _FilterpyIMM:
 
     filterpy's ``IMMEstimator.update`` has no branch for a missing measurement (it would reuse
     the last likelihoods), so a frame with no finite observation predicts, lets every filter take
-    its own ``update(None)`` branch, and sets μ = c̄ with filterpy's own mixing routine. With two
+    its own ``update(None)`` branch, and sets μ = c̄ with filterpy's own mixing routine. With an
+    observation, filterpy's ``update`` runs, then μ is formed again from the modes' own
+    log-likelihoods in log space (as ``_fast.FastIMM``; filterpy's linear-space
+    μ ∝ c̄ max(L, float_info.min) loses the measurement when every L underflows, at a 38 σ
+    innovation), and filterpy's own routines mix and combine with it. With two
     streams the modes are ``kalman.SequentialKalmanFilter`` (filterpy's ``update_sequential`` on
     the finite streams), so a missing stream is skipped.
     """
@@ -240,8 +246,15 @@ class _FilterpyIMM:
         else:
             imm.update(z.reshape(-1, 1))  # (SequentialKalmanFilter skips a NaN stream)
             lls = np.array([f.log_likelihood for f in imm.filters])
+            # μ_j ∝ c̄_j L_j in log space: L_j / max L = exp(log L_j − max log L), floored
             top = lls.max()
-            self.log_likelihood = float(top + np.log(np.dot(cbar, np.exp(lls - top))))
+            post = cbar * np.maximum(np.exp(lls - top), LIKELIHOOD_FLOOR)
+            total = post.sum()
+            imm.mu = post / total
+            imm._compute_mixing_probabilities()  # filterpy's own ω and next c̄ from μ
+            imm._compute_state_estimate()
+            imm.x_post, imm.P_post = imm.x.copy(), imm.P.copy()
+            self.log_likelihood = float(top + np.log(total))  # log Σ_j c̄_j L_j
         return self._forecast()
 
     def _forecast(self) -> float:
@@ -263,9 +276,7 @@ class _FilterpyIMM:
             variances.append(float(P[0, 0]))
         mean = float(np.dot(cm, means))
         self.forecast = mean
-        self._forecast_variance = float(
-            np.dot(cm, np.asarray(variances) + (np.asarray(means) - mean) ** 2)
-        )
+        self._forecast_variance = float(np.dot(cm, np.asarray(variances) + (np.asarray(means) - mean) ** 2))
         self._cm = cm
         return mean
 
@@ -365,12 +376,22 @@ class IMMPredictor(BasePredictor):
         Each mode's posterior state and covariance.
     M : ndarray, shape (r, r)
         The transition matrix in use.
+
+    Raises
+    ------
+    ValueError
+        From ``step``, ``predict_series``, ``trace`` and ``fit``: an observation that is ±inf or
+        beyond ±``MAX_ABS_OBSERVATION`` rad (fit: also such a reference ψ, or a non-finite time
+        stamp); the filter state is left as it was.
+    TypeError
+        From ``step``: an observation that is not a real number (a str, None, a bool).
     """
 
     n_streams = 1
     requires_fit = False
     handles_missing = True
     gives_variance = True
+    checks_observations = True
 
     def __init__(
         self,
@@ -392,9 +413,7 @@ class IMMPredictor(BasePredictor):
         self._q = list(cfg.q) if cfg.q is not None else [DEFAULT_Q[mode] for mode in self.modes]
         self._r = stream_r(cfg.r, self.n_streams, self.name)
         self._M = (
-            np.asarray(cfg.transition, dtype=np.float64)
-            if cfg.transition is not None
-            else stay_matrix(n, cfg.p_stay)
+            np.asarray(cfg.transition, dtype=np.float64) if cfg.transition is not None else stay_matrix(n, cfg.p_stay)
         )
         self._mu0 = list(cfg.mu0) if cfg.mu0 is not None else [1.0 / n] * n
         self._build()
@@ -489,7 +508,14 @@ class IMMPredictor(BasePredictor):
                 continue
             if mode not in single:
                 qj, rj, _ = fit_kalman_noise(
-                    mode, train, dt, q[j], r, free, cfg.p0, cfg.single_fit_frames,
+                    mode,
+                    train,
+                    dt,
+                    q[j],
+                    r,
+                    free,
+                    cfg.p0,
+                    cfg.single_fit_frames,
                     cfg.search_decades + 1.0,
                 )
                 single[mode] = qj
@@ -503,9 +529,7 @@ class IMMPredictor(BasePredictor):
 
         def nll(qq: Sequence[float], ps: float) -> float:
             M = self._M if cfg.transition is not None else stay_matrix(n, ps)
-            engine = make_imm_engine(
-                self.modes, dt, qq, M, r, cfg.p0, self._mu0, 0, Backend.FAST
-            )
+            engine = make_imm_engine(self.modes, dt, qq, M, r, cfg.p0, self._mu0, 0, Backend.FAST)
             assert isinstance(engine, FastIMM)
             return sum(engine.negative_log_likelihood(c) for c in chunks)
 
@@ -525,15 +549,11 @@ class IMMPredictor(BasePredictor):
                         qq[j] = math.exp(theta[0])
                     return nll(qq, p_stay)
 
-                (t,) = minimize_log(
-                    nll_hold, [math.log(q_hold)], [cfg.search_decades * _LN10], 0.15, 40
-                )
+                (t,) = minimize_log(nll_hold, [math.log(q_hold)], [cfg.search_decades * _LN10], 0.15, 40)
                 for j in hold:
                     q[j] = math.exp(t)
             if cfg.transition is None:
-                (t,) = minimize_log(
-                    lambda th: nll(q, float(expit(th[0]))), [float(logit(p_stay))], [4.0], 0.15, 40
-                )
+                (t,) = minimize_log(lambda th: nll(q, float(expit(th[0]))), [float(logit(p_stay))], [4.0], 0.15, 40)
                 p_stay = float(expit(t))
         M = self._M if cfg.transition is not None else stay_matrix(n, p_stay)
         n_obs = int(sum(np.isfinite(c).any(axis=1).sum() for c in chunks))
@@ -549,6 +569,7 @@ class IMMPredictor(BasePredictor):
         self._engine.reset()
 
     def _step(self, z: float | ArrayLike) -> float:
+        # step has checked z (checks_observations): a float, NaN or finite within the bound
         return self._engine.step((float(z),))  # type: ignore[arg-type]
 
     def _rows(self, series: Series) -> list:

@@ -9,6 +9,15 @@ returns its estimate of ψ at frame n + m (m = ``lookahead``, in frames). Observ
 where the sensor gave nothing (an ArUco marker not detected); a predictor must then still
 answer (coasting on its state) and never raise.
 
+What a predictor refuses (the predictors that declare ``checks_observations``, all the classical
+ones): an observation that is ±inf or beyond ±``MAX_ABS_OBSERVATION`` rad raises ``ValueError``
+naming it, and one that is not a real number (a str, None, a bool, a complex number) raises
+``TypeError``; a fusion model's ``step`` also refuses anything but one value per stream
+(``ValueError``). Nothing reaches the filter state before these checks, so a refused observation
+leaves the state exactly as it was: the next good observation works as if the bad one had never
+been sent. ``predict_series`` and ``fit`` refuse a ``Series`` holding such values the same way
+(``fit`` also its reference ψ and non-finite time stamps).
+
 Two ways to drive it, which must agree:
 
 * ``step(z)`` — online, one frame at a time, after ``reset()`` at the start of a session. This is
@@ -22,6 +31,8 @@ from __future__ import annotations
 
 import abc
 import enum
+import numbers
+import reprlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol, runtime_checkable
@@ -35,12 +46,22 @@ except ImportError:  # pragma: no cover - Python 3.10
     from typing_extensions import Self
 
 __all__ = [
+    "MAX_ABS_OBSERVATION",
     "BasePredictor",
     "NotFittedError",
     "Predictor",
     "Series",
     "Stream",
+    "check_observation",
+    "check_observations",
+    "check_series_values",
 ]
+
+#: The largest |ψ| (rad) accepted as an observation: about 160 000 turns. An unwrapped angle of a
+#: real session stays far below it (a day of turning at 1 turn/s is 5.4e5 rad), so a larger value
+#: is a unit or pipeline error or a sensor's sentinel (1e30, DBL_MAX); refusing it also keeps every
+#: product a filter forms (z², z²/S with S >= 1e-12 rad²) far from overflow.
+MAX_ABS_OBSERVATION = 1e6
 
 
 class Stream(str, enum.Enum):
@@ -59,6 +80,140 @@ class Stream(str, enum.Enum):
 
 class NotFittedError(RuntimeError):
     """A predictor that needs ``fit`` was used before it (like scikit-learn's)."""
+
+
+def _refused(name: str, what: str, value: object) -> ValueError:
+    return ValueError(
+        f"{name}: {what} {reprlib.repr(value)} refused: ψ must be finite with |ψ| <= {MAX_ABS_OBSERVATION:g}"
+        " rad (NaN means missing); the predictor's state is unchanged"
+    )
+
+
+def _scalar(z: object, name: str) -> float:
+    """One real number as a float (NaN kept); TypeError for anything else, ValueError past the
+    bound."""
+    if isinstance(z, float):  # float and numpy.float64: the hot path
+        v = float(z)
+    elif isinstance(z, numbers.Real) and not isinstance(z, bool):  # int, numpy ints, float32
+        try:
+            v = float(z)
+        except OverflowError:  # an int beyond the float range
+            raise _refused(name, "observation", z) from None
+    else:
+        raise TypeError(
+            f"{name}: an observation must be a real number in rad (NaN = missing), got"
+            f" {type(z).__name__} {reprlib.repr(z)}"
+        )
+    if -MAX_ABS_OBSERVATION <= v <= MAX_ABS_OBSERVATION or v != v:
+        return v
+    raise _refused(name, "observation", z)
+
+
+def check_observation(z: object, name: str) -> float:
+    """One frame's observation of one stream as a float: NaN (missing) or finite and in bounds.
+
+    Parameters
+    ----------
+    z : float, int, numpy scalar, or a one-element array or sequence
+        ψ in rad; NaN = missing.
+    name : str
+        The predictor's name, for the messages.
+
+    Returns
+    -------
+    float
+        z, NaN or with |z| <= ``MAX_ABS_OBSERVATION``.
+
+    Raises
+    ------
+    TypeError
+        If z is not a real number (a str, None, a bool, a complex number, ...).
+    ValueError
+        If z is ±inf or |z| > ``MAX_ABS_OBSERVATION``, or an array or sequence of more than one
+        value.
+    """
+    if isinstance(z, (np.ndarray, list, tuple)):
+        shape = np.shape(z) if isinstance(z, np.ndarray) else (len(z),)
+        if int(np.prod(shape)) != 1:
+            raise ValueError(
+                f"{name}.step takes one value per frame (one stream), got {type(z).__name__} of shape {shape}"
+            )
+        z = z.reshape(-1)[0] if isinstance(z, np.ndarray) else z[0]
+    return _scalar(z, name)
+
+
+def check_observations(z: object, k: int, name: str) -> tuple[float, ...]:
+    """One frame's observations of k streams as a tuple of floats, each checked as in
+    ``check_observation`` (NaN = that stream is missing).
+
+    Parameters
+    ----------
+    z : list, tuple or array of shape (k,)
+        One ψ (rad) per stream, in the order of the predictor's streams.
+    k : int
+        The number of streams.
+    name : str
+        The predictor's name, for the messages.
+
+    Raises
+    ------
+    TypeError
+        If z is not a list, tuple or array (a str, None, ...), or a value is not a real number.
+    ValueError
+        If z does not hold exactly k values, or a value is ±inf or beyond the bound.
+    """
+    if type(z) is tuple and len(z) == k:  # the hot path: a tuple of in-bound floats, as given
+        for v in z:
+            if not (type(v) is float and -MAX_ABS_OBSERVATION <= v <= MAX_ABS_OBSERVATION):
+                break
+        else:
+            return z
+    if isinstance(z, np.ndarray):
+        if z.shape != (k,):
+            raise ValueError(f"{name}.step takes {k} values per frame, one per stream; got shape {z.shape}")
+        items = z.tolist()
+    elif isinstance(z, (list, tuple)):
+        if len(z) != k:
+            raise ValueError(f"{name}.step takes {k} values per frame, one per stream; got {len(z)}: {reprlib.repr(z)}")
+        items = z
+    elif isinstance(z, numbers.Real) and not isinstance(z, bool):
+        raise ValueError(f"{name}.step takes {k} values per frame, one per stream; got one number {reprlib.repr(z)}")
+    else:
+        raise TypeError(
+            f"{name}.step takes a list, tuple or array of {k} values (one per stream), got"
+            f" {type(z).__name__} {reprlib.repr(z)}"
+        )
+    return tuple([_scalar(v, name) for v in items])
+
+
+def check_series_values(series: Series, name: str, training: bool = False) -> None:
+    """Refuse a series whose observations hold ±inf or values beyond ±``MAX_ABS_OBSERVATION``.
+
+    Parameters
+    ----------
+    series : Series
+    name : str
+        The predictor's name, for the message.
+    training : bool
+        Also check what ``fit`` reads: the reference ψ (same rule, NaN = no reference) and the
+        time stamps (finite).
+
+    Raises
+    ------
+    ValueError
+        Naming the series, the column, the frame and the value.
+    """
+    arrays = [("observation", series.z, series.streams)]
+    if training and series.psi is not None:
+        arrays.append(("reference psi", series.psi[:, None], ("psi",)))
+    for what, a, cols in arrays:
+        bad = ~(np.isnan(a) | (np.abs(a) <= MAX_ABS_OBSERVATION))  # (N, k)
+        if bad.any():
+            n, c = (int(i) for i in np.argwhere(bad)[0])
+            raise _refused(name, f"series {series.name!r}, {cols[c]!r} frame {n}: {what}", float(a[n, c]))
+    if training and not np.all(np.isfinite(series.t)):
+        n = int(np.flatnonzero(~np.isfinite(series.t))[0])
+        raise ValueError(f"{name}: series {series.name!r}: time stamp t[{n}] = {float(series.t[n])!r} is not finite")
 
 
 @dataclass(frozen=True)
@@ -99,21 +254,16 @@ class Series:
             raise ValueError(f"Series {self.name!r}: t must be 1-D, got shape {t.shape}")
         if z.ndim != 2 or z.shape[0] != t.shape[0]:
             raise ValueError(
-                f"Series {self.name!r}: z must have shape (N, k) with N = len(t) = {t.shape[0]},"
-                f" got {z.shape}"
+                f"Series {self.name!r}: z must have shape (N, k) with N = len(t) = {t.shape[0]}, got {z.shape}"
             )
         streams = tuple(str(getattr(s, "value", s)) for s in self.streams)
         if len(streams) != z.shape[1]:
-            raise ValueError(
-                f"Series {self.name!r}: {z.shape[1]} columns in z but streams={streams}"
-            )
+            raise ValueError(f"Series {self.name!r}: {z.shape[1]} columns in z but streams={streams}")
         psi = self.psi
         if psi is not None:
             psi = np.asarray(psi, dtype=np.float64)
             if psi.shape != t.shape:
-                raise ValueError(
-                    f"Series {self.name!r}: psi must have shape {t.shape}, got {psi.shape}"
-                )
+                raise ValueError(f"Series {self.name!r}: psi must have shape {t.shape}, got {psi.shape}")
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "z", z)
         object.__setattr__(self, "streams", streams)
@@ -194,12 +344,20 @@ class BasePredictor(abc.ABC):
         Whether NaN observations are accepted (all of the project's predictors: yes).
     ``gives_variance``
         Whether ``forecast_variance`` is available after each ``step``.
+    ``checks_observations``
+        Whether ``step``, ``predict_series`` and ``fit`` refuse what is not an observation of
+        an angle before the algorithm sees it (module docstring: ±inf and |z| >
+        ``MAX_ABS_OBSERVATION`` raise ``ValueError``, non-numbers ``TypeError``, a fusion
+        model's wrong number of values ``ValueError``), so that ``_step`` receives a float (one
+        stream) or a tuple of ``n_streams`` floats, NaN or in bounds. The classical predictors
+        do; the default (False) leaves any check to the subclass.
     """
 
     n_streams: ClassVar[int] = 1
     requires_fit: ClassVar[bool] = False
     handles_missing: ClassVar[bool] = True
     gives_variance: ClassVar[bool] = False
+    checks_observations: ClassVar[bool] = False
 
     name: str = "predictor"
     lookahead: int = 1
@@ -217,6 +375,8 @@ class BasePredictor(abc.ABC):
             raise ValueError(f"{self.name}: fit needs at least one training series")
         for s in [*train, *(val or [])]:
             self._check_series(s)
+            if self.checks_observations:
+                check_series_values(s, self.name, training=True)
         self._fit(train, list(val) if val is not None else None)
         self._fitted = True
         self.reset()
@@ -230,8 +390,16 @@ class BasePredictor(abc.ABC):
     def step(self, z: float | ArrayLike) -> float:
         """Take the observation(s) at frame n; return ψ̂[n + m] (rad).
 
-        Changes the per-session state (the filter state or the input window).
+        Changes the per-session state (the filter state or the input window), unless the
+        observation is refused (``checks_observations``: ``ValueError`` / ``TypeError``, the state
+        unchanged).
         """
+        if self.checks_observations:
+            k = self.n_streams
+            if k != 1:
+                z = check_observations(z, k, self.name)
+            elif not (type(z) is float and -MAX_ABS_OBSERVATION <= z <= MAX_ABS_OBSERVATION):
+                z = check_observation(z, self.name)  # (a finite float in bounds needs nothing)
         return float(self._step(z))
 
     def predict_series(self, series: Series) -> NDArray[np.float64]:
@@ -274,6 +442,8 @@ class BasePredictor(abc.ABC):
                 f"{self.name} takes {self.n_streams} stream(s) per frame; series"
                 f" {series.name!r} has {series.n_streams} ({', '.join(series.streams)})"
             )
+        if self.checks_observations:
+            check_series_values(series, self.name)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, lookahead={self.lookahead})"

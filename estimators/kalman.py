@@ -15,6 +15,18 @@ to 1e-9 on every output (tests/test_estimators_equivalence.py).
 
 ``fit`` learns R of each stream from its error against the reference ψ of the training series
 and the process-noise intensity q by maximum likelihood of the innovations (``_fitting``).
+
+Inputs (``estimators.interface``): NaN is a missing observation (predict only); ±inf, |z| >
+``MAX_ABS_OBSERVATION`` (1e6 rad) and non-numbers are refused by ``step``, ``predict_series`` and
+``fit`` (``ValueError`` / ``TypeError``) before the filter sees them, so the state is unchanged.
+Every accepted input gives finite outputs: the covariance is propagated in Joseph's form on the
+upper triangle only (symmetric by construction in the fast backend, positive definite on the
+model's own block), and over a gap of any practical length the variance grows polynomially
+(HOLD ∝ n, CV ∝ n³, CA ∝ n⁵ frames), far below overflow. ``fit`` on a constant training series
+or one with a ±π jump returns finite parameters rather than raising: on a constant series q goes
+to the lower edge of its search range (and R to ``_fitting.R_FLOOR`` if the stream equals its
+reference exactly); a ±π jump inflates q, since the likelihood must explain it, which makes the
+filter noisier: unwrap angles before training.
 """
 
 from __future__ import annotations
@@ -106,9 +118,7 @@ class KalmanConfig:
         for v in self.p0:
             _check_positive("p0", v)
         if int(self.max_fit_frames) < 1:
-            raise ValueError(
-                f"KalmanConfig: max_fit_frames must be >= 1, got {self.max_fit_frames}"
-            )
+            raise ValueError(f"KalmanConfig: max_fit_frames must be >= 1, got {self.max_fit_frames}")
         _check_positive("search_decades", self.search_decades)
 
 
@@ -133,9 +143,7 @@ def stream_r(r: float | tuple[float, ...], k: int, name: str) -> list[float]:
 
 
 def _check_positive(what: str, value: object) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-        0 < float(value) < math.inf
-    ):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 < float(value) < math.inf):
         raise ValueError(f"{what} must be a finite number > 0, got {value!r}")
 
 
@@ -263,6 +271,7 @@ class _FilterpyKalman:
     @log_likelihood.setter
     def log_likelihood(self, value: float | None) -> None:
         self._log_likelihood = value
+
     def _forecast(self) -> float:
         # m predictions on copies (the functional predict returns new arrays; kf is untouched)
         x, P = self.kf.x, self.kf.P
@@ -333,8 +342,7 @@ def fit_kalman_noise(
     r = [float(v) for v in r0]
     if not has_observations(chunks):
         warnings.warn(
-            f"Kalman {model.name}: no finite observation in the training series; keeping the"
-            " default noise levels",
+            f"Kalman {model.name}: no finite observation in the training series; keeping the default noise levels",
             stacklevel=3,
         )
         return q0, r, _NAN
@@ -400,18 +408,28 @@ class KalmanPredictor(BasePredictor):
     F, Q, R : ndarray, shapes (3, 3), (3, 3), (k, k)
         The transition, process-noise and measurement-noise matrices in use.
 
+    Raises
+    ------
+    ValueError
+        From ``step``, ``predict_series``, ``trace`` and ``fit``: an observation that is ±inf or
+        beyond ±``MAX_ABS_OBSERVATION`` rad (fit: also such a reference ψ, or a non-finite time
+        stamp); the filter state is left as it was.
+    TypeError
+        From ``step``: an observation that is not a real number (a str, None, a bool).
+
     Notes
     -----
     Before ``fit`` the filter runs on the defaults of ``config`` (``requires_fit`` is False).
     ``step`` changes the filter state; the forecast is computed from copies and never changes
     it. Before the first finite observation the forecast is the prior's (ψ̂ = 0 with a variance
-    of about ``p0[0]``).
+    of about ``p0[0]``): every output is finite from the first frame on.
     """
 
     n_streams = 1
     requires_fit = False
     handles_missing = True
     gives_variance = True
+    checks_observations = True
 
     def __init__(
         self,
@@ -449,9 +467,7 @@ class KalmanPredictor(BasePredictor):
         self._build()
 
     def _build(self) -> None:
-        self._engine = make_kalman_engine(
-            self.model, self._dt, self._q, self._r, self.config.p0, self._m, self.backend
-        )
+        self._engine = make_kalman_engine(self.model, self._dt, self._q, self._r, self.config.p0, self._m, self.backend)
 
     @property
     def F(self) -> NDArray[np.float64]:
@@ -515,6 +531,7 @@ class KalmanPredictor(BasePredictor):
         self._engine.reset()
 
     def _step(self, z: float | ArrayLike) -> float:
+        # step has checked z (checks_observations): a float, NaN or finite within the bound
         return self._engine.step1(float(z))  # type: ignore[arg-type]
 
     def _rows(self, series: Series) -> list:

@@ -2,7 +2,11 @@
 
 The floor every predictor is measured against (the ``skill`` of a result row is 1 − MSE / MSE of
 persistence). It ignores m: the object is predicted to stay where it was last seen. Before the
-first finite observation of a session it returns NaN (there is nothing to persist).
+first finite observation of a session it returns NaN (there is nothing to persist): the one
+classical predictor whose output may be NaN, and only then.
+
+Like the filters it refuses ±inf, |z| > ``MAX_ABS_OBSERVATION`` and non-numbers
+(``ValueError`` / ``TypeError``, ``estimators.interface``) without changing its state.
 """
 
 from __future__ import annotations
@@ -32,12 +36,21 @@ class Persistence(BasePredictor):
     ----------
     last : float
         The latest finite observation (rad), NaN before any in this session.
+
+    Raises
+    ------
+    ValueError
+        From ``step``, ``predict_series`` and ``fit``: an observation that is ±inf or beyond
+        ±``MAX_ABS_OBSERVATION`` rad; ``last`` is left as it was.
+    TypeError
+        From ``step``: an observation that is not a real number (a str, None, a bool).
     """
 
     n_streams = 1
     requires_fit = False
     handles_missing = True
     gives_variance = False
+    checks_observations = True
 
     def __init__(self, lookahead: int = 1, name: str = "Persistence") -> None:
         self.name = name
@@ -48,7 +61,7 @@ class Persistence(BasePredictor):
         self.last = _NAN
 
     def _step(self, z: float | ArrayLike) -> float:
-        z = float(z)  # type: ignore[arg-type]
+        z = float(z)  # type: ignore[arg-type]  # (step has checked it: NaN or finite)
         if z == z:  # not NaN
             self.last = z
         return self.last

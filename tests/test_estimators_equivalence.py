@@ -112,11 +112,10 @@ def run_both(kind: str, s: Series, **kw) -> tuple[FilterTrace, FilterTrace]:
     p_missing=st.sampled_from([0.0, 0.3, 0.9]),
     gap=st.integers(0, 40),
     m=st.integers(0, 6),
-    # q scales the default process noise. Below 0.1 of it, with r <= 1e-4, the hold mode's
-    # likelihood reaches the float floor (filterpy works with linear-space likelihoods) and the two
-    # backends' mode probabilities part by up to 1.6e-3: an open problem (log-space posteriors in
-    # both), not a rounding difference, so it stays outside the domain asserted to 1e-9.
-    q=st.floats(1e-1, 1e3),
+    # q scales the default process noise. Down to 1e-3 of it, with r <= 1e-4, a mode's likelihood
+    # underflows in linear space; both backends compute the mode posteriors in log space (the
+    # filterpy reference recomputes them after filterpy's update), so they still agree to 1e-9.
+    q=st.floats(1e-3, 1e3),
     r=st.floats(1e-5, 1e-1),
     p_stay=st.floats(0.5, 0.995),
     dt=st.sampled_from([DT, 0.01, 0.1]),
