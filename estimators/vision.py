@@ -30,6 +30,7 @@ from __future__ import annotations
 import enum
 import math
 import os
+import warnings
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,11 +39,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "MAX_VIDEO_FRAMES",
     "ArucoAngleEstimator",
     "CameraCalibration",
     "CornerRefinement",
     "DetectorConfig",
     "VideoAngles",
+    "VideoReadWarning",
     "VideoReader",
     "VisionError",
     "aruco_dictionary_names",
@@ -52,8 +55,19 @@ __all__ = [
 ]
 
 
+#: The most frames read from one video (about 93 hours at 30 fps): a reader that never reports
+#: an end stops there, with a ``VideoReadWarning``.
+MAX_VIDEO_FRAMES = 10_000_000
+
+
 class VisionError(ValueError):
     """A video, dictionary, marker id or calibration file that cannot be used (a user error)."""
+
+
+class VideoReadWarning(UserWarning):
+    """A video was not read to its end (it ended before the frames its container declares, a
+    frame could not be decoded or used, or ``max_frames`` was reached): the frames read so far
+    are kept, and the message says how many there are and why reading stopped."""
 
 
 class CornerRefinement(str, enum.Enum):
@@ -163,13 +177,9 @@ class CameraCalibration:
         K = np.asarray(self.camera_matrix, dtype=np.float64)
         d = np.asarray(self.distortion, dtype=np.float64).reshape(-1)
         if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise VisionError(
-                f"camera_matrix must be a finite 3x3 matrix with fx, fy > 0, got {K.tolist()}"
-            )
+            raise VisionError(f"camera_matrix must be a finite 3x3 matrix with fx, fy > 0, got {K.tolist()}")
         if d.size not in (4, 5, 8, 12, 14) or not np.all(np.isfinite(d)):
-            raise VisionError(
-                f"distortion_coefficients must hold 4, 5, 8, 12 or 14 finite numbers, got {d.size}"
-            )
+            raise VisionError(f"distortion_coefficients must hold 4, 5, 8, 12 or 14 finite numbers, got {d.size}")
         object.__setattr__(self, "camera_matrix", K)
         object.__setattr__(self, "distortion", d)
 
@@ -309,6 +319,8 @@ class VideoAngles:
         near the tracked markers adds only those).
     object_frames, reference_frames : int
         Frames in which the object (reference) marker was found.
+    problem : str or None
+        Why the video was not read to its end (the ``VideoReadWarning`` given), None when it was.
     """
 
     t: NDArray[np.float64]
@@ -317,6 +329,7 @@ class VideoAngles:
     ids_seen: tuple[int, ...]
     object_frames: int
     reference_frames: int
+    problem: str | None = None
 
     @property
     def detected_fraction(self) -> float:
@@ -331,16 +344,30 @@ class VideoReader:
     yields each frame as an (H, W) uint8 array and appends the container's time stamp of the
     frame (s) to ``times``.
 
+    Reading stops, keeping the frames read so far, at the first frame that cannot be decoded,
+    at a frame that is not an 8-bit grey/BGR/BGRA image of the first frame's size, after
+    ``max_frames`` frames (a reader that never reports an end cannot loop forever), and at the
+    end of the file. Stopping before the frame count the container declares, or for any of
+    the other reasons, is a ``VideoReadWarning`` naming the file, how many frames were read and
+    why (none if no frame at all was read: the caller then has nothing and raises).
+
     Parameters
     ----------
     path : path
+    max_frames : int
+        The most frames read. Default ``MAX_VIDEO_FRAMES``.
 
     Attributes
     ----------
     fps : float
         The container's frame rate (0 if it gives none).
+    frame_count : int
+        The number of frames the container declares (0 if it declares none).
     times : list of float
         Time stamps (s) of the frames read so far.
+    problem : str or None
+        How many frames were read and why reading stopped before the end, once it has; None
+        otherwise.
 
     Raises
     ------
@@ -348,7 +375,7 @@ class VideoReader:
         If the file does not exist or OpenCV cannot open it as a video.
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], max_frames: int = MAX_VIDEO_FRAMES) -> None:
         cv2 = _cv2()
         self.path = Path(path)
         if not self.path.is_file():
@@ -357,24 +384,77 @@ class VideoReader:
         if not self._cap.isOpened():
             self._cap.release()
             raise VisionError(
-                f"{self.path}: OpenCV cannot open this as a video (not a video, or a codec this"
-                f" OpenCV build cannot decode)"
+                f"{self.path}: OpenCV cannot open this as a video (not a video, truncated or damaged,"
+                " or a codec this OpenCV build cannot decode)"
             )
+        if max_frames < 1:
+            self._cap.release()
+            raise ValueError(f"max_frames must be >= 1, got {max_frames}")
+        self.max_frames = int(max_frames)
         fps = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
         self.fps = fps if math.isfinite(fps) and fps > 0 else 0.0
+        count = float(self._cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0.0)
+        self.frame_count = int(count) if math.isfinite(count) and 0 < count < 1e12 else 0
         self.times: list[float] = []
+        self.problem: str | None = None
 
     def __iter__(self) -> Iterator[NDArray[np.uint8]]:
         cv2 = _cv2()
+        first: tuple[int, ...] | None = None  # (H, W) of the first frame
         try:
             while True:
-                ok, frame = self._cap.read()
-                if not ok:
+                n = len(self.times)
+                if n >= self.max_frames:
+                    self._stop(f"stopped at max_frames = {self.max_frames}")
                     break
+                try:
+                    ok, frame = self._cap.read()
+                except cv2.error as exc:  # a decoder that throws instead of returning False
+                    detail = (str(exc).strip().splitlines() or [type(exc).__name__])[-1]
+                    self._stop(f"OpenCV failed on frame {n} ({detail})")
+                    break
+                if not ok or frame is None:
+                    if n < self.frame_count:
+                        self._stop(
+                            f"frame {n} could not be decoded, of the {self.frame_count} the file declares:"
+                            " the file ended early or is damaged (the last frame read may be incomplete)"
+                        )
+                    break
+                gray, why = self._grey_frame(frame, first)
+                if gray is None:
+                    self._stop(f"frame {n} {why}")
+                    break
+                first = first or gray.shape
                 self.times.append(float(self._cap.get(cv2.CAP_PROP_POS_MSEC)) / 1000.0)
-                yield cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+                yield gray
         finally:
             self._cap.release()
+
+    def _stop(self, reason: str) -> None:
+        """Record (and, if frames were read, warn) why reading stops before the end."""
+        n = len(self.times)
+        self.problem = f"read {n} frame{'' if n == 1 else 's'}, then {reason}"
+        if n:
+            warnings.warn(f"{self.path}: {self.problem}; the frames read are kept", VideoReadWarning, stacklevel=3)
+
+    @staticmethod
+    def _grey_frame(frame: object, first: tuple[int, ...] | None) -> tuple[NDArray[np.uint8] | None, str]:
+        """The frame in grey levels, or None and what is wrong with it."""
+        if not isinstance(frame, np.ndarray):
+            return None, f"is not an image (a {type(frame).__name__})"
+        if frame.dtype != np.uint8:
+            return None, f"has dtype {frame.dtype}, not uint8"
+        if frame.size == 0 or not (frame.ndim == 2 or (frame.ndim == 3 and frame.shape[2] in (1, 3, 4))):
+            return None, f"has shape {frame.shape}, not (H, W) or (H, W, 1/3/4)"
+        if frame.ndim == 3:
+            cv2 = _cv2()
+            c = frame.shape[2]
+            frame = (
+                frame[:, :, 0] if c == 1 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY if c == 3 else cv2.COLOR_BGRA2GRAY)
+            )
+        if first is not None and frame.shape != first:
+            return None, f"is {frame.shape[1]}x{frame.shape[0]} px, the frames before it {first[1]}x{first[0]}"
+        return np.ascontiguousarray(frame), ""
 
 
 @dataclass(eq=False)
@@ -415,9 +495,7 @@ class ArucoAngleEstimator:
         cv2 = _cv2()
         names = aruco_dictionary_names()
         if not isinstance(self.dictionary, str) or self.dictionary not in names:
-            raise VisionError(
-                f"unknown ArUco dictionary {self.dictionary!r}; valid names: {', '.join(names)}"
-            )
+            raise VisionError(f"unknown ArUco dictionary {self.dictionary!r}; valid names: {', '.join(names)}")
         self._dict = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
         n_ids = int(self._dict.bytesList.shape[0])
         for what, mid in (("object_id", self.object_id), ("reference_id", self.reference_id)):
@@ -426,8 +504,7 @@ class ArucoAngleEstimator:
             is_int = isinstance(mid, (int, np.integer)) and not isinstance(mid, bool)
             if not is_int or not 0 <= int(mid) < n_ids:
                 raise VisionError(
-                    f"{what} must be a marker id in 0..{n_ids - 1} of {self.dictionary},"
-                    f" got {mid!r}",
+                    f"{what} must be a marker id in 0..{n_ids - 1} of {self.dictionary}, got {mid!r}",
                 )
         self.object_id = int(self.object_id)
         if self.reference_id is not None:
@@ -459,9 +536,7 @@ class ArucoAngleEstimator:
         """
         return self._undistorted(self._raw_detect(self._gray(frame)))
 
-    def _raw_detect(
-        self, gray: NDArray[np.uint8], full_side: int | None = None
-    ) -> dict[int, NDArray[np.float64]]:
+    def _raw_detect(self, gray: NDArray[np.uint8], full_side: int | None = None) -> dict[int, NDArray[np.float64]]:
         """Markers in ``gray`` (corners as detected); ``full_side``: when ``gray`` is a window
         of a frame, that frame's larger side."""
         if full_side is None:
@@ -504,9 +579,7 @@ class ArucoAngleEstimator:
         return _wrap(a - edge_angle(ref, self.detector.edge))
 
     # -- sequences ----------------------------------------------------------------------------
-    def _track(
-        self, frames: Iterable[NDArray[np.uint8]]
-    ) -> Iterator[tuple[float, dict[int, NDArray[np.float64]]]]:
+    def _track(self, frames: Iterable[NDArray[np.uint8]]) -> Iterator[tuple[float, dict[int, NDArray[np.float64]]]]:
         """(angle, markers found) per frame, searching near the last place of each needed marker.
 
         Once every needed marker has been found, the next frame is searched only in a window
@@ -557,16 +630,27 @@ class ArucoAngleEstimator:
         """
         return unwrap_finite([a for a, _found in self._track(frames)])
 
-    def scan_video(self, path: str | os.PathLike[str]) -> VideoAngles:
+    def scan_video(self, path: str | os.PathLike[str], *, max_frames: int = MAX_VIDEO_FRAMES) -> VideoAngles:
         """ψ_vis of every frame of a video, with what was seen (see ``VideoAngles``).
+
+        A video that cannot be read to its end (truncated, damaged, or longer than
+        ``max_frames``) gives the frames read before the problem, with a ``VideoReadWarning``
+        saying how many and why (also in ``VideoAngles.problem``).
+
+        Parameters
+        ----------
+        path : path
+        max_frames : int
+            The most frames read. Default ``MAX_VIDEO_FRAMES``.
 
         Raises
         ------
         VisionError
-            If the video cannot be opened or has no frame, or if the object (or reference)
-            marker is found in none of its frames (the message lists the ids that were seen).
+            If the video cannot be opened or has no frame that can be decoded, or if the object
+            (or reference) marker is found in none of its frames (the message lists the ids
+            that were seen).
         """
-        reader = VideoReader(path)
+        reader = VideoReader(path, max_frames=max_frames)
         raw: list[float] = []
         seen: set[int] = set()
         n_obj = n_ref = 0
@@ -578,7 +662,8 @@ class ArucoAngleEstimator:
         fps = reader.fps
         n = len(raw)
         if n == 0:
-            raise VisionError(f"{reader.path}: the video has no frame that OpenCV can decode")
+            why = f" ({reader.problem})" if reader.problem else ""
+            raise VisionError(f"{reader.path}: the video has no frame that OpenCV can decode{why}")
         ids = tuple(sorted(seen))
         for what, mid, count in (
             ("object", self.object_id, n_obj),
@@ -599,11 +684,10 @@ class ArucoAngleEstimator:
             ids_seen=ids,
             object_frames=n_obj,
             reference_frames=n_ref,
+            problem=reader.problem,
         )
 
-    def video(
-        self, path: str | os.PathLike[str]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def video(self, path: str | os.PathLike[str]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Frame times (s, from 0) and unwrapped ψ_vis (rad, NaN where not found) of a video.
 
         Raises

@@ -45,6 +45,8 @@ __all__ = [
     "ARRAY_KEYS",
     "FORMAT",
     "MAX_ARRAY_ELEMENTS",
+    "MAX_MANIFEST_DEPTH",
+    "MAX_SESSION_BYTES",
     "OPTIONAL_ARRAYS",
     "Dataset",
     "DatasetError",
@@ -64,8 +66,15 @@ OPTIONAL_ARRAYS = ("q_dhg", "q_arh", "psi_vis")
 #: The largest array (in elements) a session file may hold: 10^8 (800 MB of float64, about
 #: 900 hours at 30 fps). Checked on the header, before anything is allocated.
 MAX_ARRAY_ELEMENTS = 100_000_000
+#: The most bytes all the arrays of one ``.npz`` may hold together, as its zip directory declares
+#: them: twice the largest array, room for a full-size session (10^8 Allegro values and the rest).
+#: Checked before anything is decompressed, so a small file that inflates to gigabytes (a zip
+#: bomb) is refused without being expanded.
+MAX_SESSION_BYTES = 2 * MAX_ARRAY_ELEMENTS * 8
 #: The largest ``dataset.json`` read (bytes).
 MAX_MANIFEST_BYTES = 16 * 1024 * 1024
+#: The deepest nesting of lists and objects a ``dataset.json`` may have (a manifest needs 4).
+MAX_MANIFEST_DEPTH = 64
 
 _WIDTH = {"q_dhg": 11, "q_arh": 16}
 _CSV_PREFIX = {"q_dhg": "dhg", "q_arh": "arh"}
@@ -252,18 +261,14 @@ class Session:
         return path
 
     @classmethod
-    def from_npz(
-        cls, path: str | os.PathLike[str], *, name: str | None = None, meta: Mapping | None = None
-    ) -> Session:
+    def from_npz(cls, path: str | os.PathLike[str], *, name: str | None = None, meta: Mapping | None = None) -> Session:
         """Read and validate a ``.npz`` session (never unpickles)."""
         path = Path(path)
         arrays = _read_npz(path)
         return cls._from_arrays(path, arrays, name=name or path.stem, meta=meta or {})
 
     @classmethod
-    def _from_arrays(
-        cls, path: Path, arrays: dict[str, NDArray[Any]], *, name: str, meta: Mapping
-    ) -> Session:
+    def _from_arrays(cls, path: Path, arrays: dict[str, NDArray[Any]], *, name: str, meta: Mapping) -> Session:
         src = str(path)
         for key in ("t", "psi"):
             if key not in arrays:
@@ -272,9 +277,7 @@ class Session:
         if "object" in arrays:
             o = arrays["object"]
             if o.dtype.kind != "U" or o.shape != ():
-                raise DatasetError(
-                    src, "object", f"must be a 0-d string array, got dtype {o.dtype}, shape {o.shape}"
-                )
+                raise DatasetError(src, "object", f"must be a 0-d string array, got dtype {o.dtype}, shape {o.shape}")
             obj = str(o)
         extra = {k: v for k, v in arrays.items() if k not in ARRAY_KEYS}
         if extra:
@@ -335,9 +338,7 @@ class Session:
         return path
 
     @classmethod
-    def from_csv(
-        cls, path: str | os.PathLike[str], *, name: str | None = None, meta: Mapping | None = None
-    ) -> Session:
+    def from_csv(cls, path: str | os.PathLike[str], *, name: str | None = None, meta: Mapping | None = None) -> Session:
         """Read and validate a CSV session (columns ``t, dhg_0..dhg_10, arh_0..arh_15, psi,
         psi_vis, object``; glove, Allegro and ``psi_vis`` columns optional; ``#`` lines are
         comments, kept in ``meta["comments"]``)."""
@@ -350,15 +351,23 @@ class Session:
         if size > MAX_ARRAY_ELEMENTS * 8:
             raise DatasetError(src, None, f"{size} bytes is larger than the {MAX_ARRAY_ELEMENTS * 8} allowed")
         try:
-            text = path.read_text(encoding="utf-8")
+            text = path.read_text(encoding="utf-8-sig")  # a byte-order mark (spreadsheets write one) is dropped
         except UnicodeDecodeError as exc:
             raise DatasetError(src, None, f"is not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
+        except OSError as exc:
+            raise DatasetError(src, None, f"cannot read the file ({exc.strerror})") from exc
         comments = [ln[1:].strip() for ln in text.splitlines() if ln.startswith("#")]
         body = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
         if not body:
             raise DatasetError(src, None, "has no header row")
-        rows = list(csv.reader(io.StringIO("\n".join(body))))
+        reader = csv.reader(io.StringIO("\n".join(body)))
+        try:
+            rows = list(reader)
+        except csv.Error as exc:  # a field over csv's size limit (131072 characters) …
+            raise DatasetError(src, None, f"line {reader.line_num} of the table is not CSV ({exc})") from None
         header = [h.strip() for h in rows[0]]
+        if "" in header:
+            raise DatasetError(src, None, f"column {header.index('') + 1} of the header has no name")
         if len(set(header)) != len(header):
             dup = sorted({h for h in header if header.count(h) > 1})
             raise DatasetError(src, dup[0], "column appears more than once")
@@ -449,9 +458,10 @@ class Dataset:
 
     def __post_init__(self) -> None:
         src = str(self.path or f"<dataset {self.name}>")
-        if not (isinstance(self.fps, (int, float)) and math.isfinite(self.fps) and self.fps > 0):
-            raise DatasetError(src, "fps", f"must be a positive number, got {self.fps!r}")
-        object.__setattr__(self, "fps", float(self.fps))
+        fps = _positive_float(self.fps)
+        if fps is None:
+            raise DatasetError(src, "fps", f"must be a positive number, got {_short(self.fps)}")
+        object.__setattr__(self, "fps", fps)
         object.__setattr__(self, "sessions", tuple(self.sessions))
         names = [s.name for s in self.sessions]
         if len(set(names)) != len(names):
@@ -523,19 +533,25 @@ def load_dataset(path: str | os.PathLike[str]) -> Dataset:
         raise DatasetError(manifest_path, None, f"larger than {MAX_MANIFEST_BYTES} bytes")
     try:
         manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DatasetError(manifest_path, None, f"is not valid JSON ({exc})") from exc
+    except OSError as exc:
+        raise DatasetError(manifest_path, None, f"cannot be read ({exc.strerror})") from exc
+    except RecursionError:
+        too_deep = f"is nested deeper than the {MAX_MANIFEST_DEPTH} levels allowed"
+        raise DatasetError(manifest_path, None, too_deep) from None
+    except (UnicodeDecodeError, ValueError) as exc:  # JSONDecodeError, or an integer of > 4300 digits
+        raise DatasetError(manifest_path, None, f"is not valid JSON ({_cut(str(exc), 200)})") from None
     if not isinstance(manifest, dict):
-        raise DatasetError(manifest_path, None, "must hold a JSON object")
+        raise DatasetError(manifest_path, None, f"must hold a JSON object, not a {type(manifest).__name__}")
+    _check_depth(manifest_path, manifest)
     fmt = manifest.get("format", FORMAT)
     if fmt != FORMAT:
         raise DatasetError(manifest_path, "format", f"{fmt!r} is not {FORMAT!r}")
     name = manifest.get("name", path.name)
     if not isinstance(name, str):
         raise DatasetError(manifest_path, "name", "must be a string")
-    fps = manifest.get("fps")
-    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (0 < fps < math.inf):
-        raise DatasetError(manifest_path, "fps", f"must be a positive number, got {fps!r}")
+    fps = _positive_float(manifest.get("fps"))
+    if fps is None:
+        raise DatasetError(manifest_path, "fps", f"must be a positive number, got {_short(manifest.get('fps'))}")
     entries = manifest.get("sessions")
     if not isinstance(entries, list) or not entries:
         raise DatasetError(manifest_path, "sessions", "must be a non-empty list of session files")
@@ -552,7 +568,7 @@ def load_dataset(path: str | os.PathLike[str]) -> Dataset:
             raise DatasetError(manifest_path, where, "must be a file name or an object with a 'file' string")
         file = _confined(manifest_path, where, root, entry["file"])
         facts = {k2: v for k2, v in entry.items() if k2 != "file"}
-        if not file.is_file():
+        if not _is_file(file):
             raise DatasetError(file, None, f"listed in {manifest_path.name} ({where}) but missing")
         suffix = file.suffix.lower()
         if suffix == ".npz":
@@ -661,8 +677,56 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"cannot store {type(o).__name__} in dataset.json metadata")
 
 
+def _cut(text: str, limit: int = 80) -> str:
+    """``text`` cut to ``limit`` characters, for a message."""
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr`` of a value read from a file, cut to ``limit`` characters, for a message."""
+    try:
+        return _cut(repr(value), limit)
+    except ValueError:  # an int too long to print
+        return f"<{type(value).__name__} too large to print>"
+
+
+def _positive_float(value: Any) -> float | None:
+    """``value`` as a finite float > 0, or None (bools, strings, huge integers, NaN, inf)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return None
+    try:
+        f = float(value)
+    except OverflowError:  # an integer beyond float's range
+        return None
+    return f if math.isfinite(f) and f > 0 else None
+
+
+def _check_depth(manifest: Path, doc: dict[str, Any]) -> None:
+    """DatasetError (naming the top-level key) if lists/objects in ``doc`` nest deeper than
+    ``MAX_MANIFEST_DEPTH``."""
+    stack: list[tuple[Any, int, str]] = [(v, 2, str(k)) for k, v in doc.items()]
+    while stack:
+        node, depth, key = stack.pop()
+        if depth > MAX_MANIFEST_DEPTH:
+            raise DatasetError(manifest, key, f"is nested deeper than the {MAX_MANIFEST_DEPTH} levels allowed")
+        if isinstance(node, dict):
+            stack += [(v, depth + 1, key) for v in node.values()]
+        elif isinstance(node, list):
+            stack += [(v, depth + 1, key) for v in node]
+
+
+def _is_file(path: Path) -> bool:
+    """``path.is_file()``, False where the name cannot even be looked up (too long …)."""
+    try:
+        return path.is_file()
+    except (OSError, ValueError):
+        return False
+
+
 def _confined(manifest: Path, where: str, root: Path, rel: str) -> Path:
     """The manifest's file entry as a path inside ``root``, or a DatasetError."""
+    if "\x00" in rel:
+        raise DatasetError(manifest, where, f"{_short(rel)} contains a NUL character")
     p = Path(rel)
     if p.is_absolute() or rel.startswith(("/", "\\")) or (len(rel) > 1 and rel[1] == ":"):
         raise DatasetError(
@@ -670,23 +734,45 @@ def _confined(manifest: Path, where: str, root: Path, rel: str) -> Path:
         )
     if ".." in p.parts:
         raise DatasetError(manifest, where, f"{rel!r} leaves the dataset folder ('..')")
-    full = (root / p).resolve()
+    try:
+        full = (root / p).resolve()
+    except (OSError, RuntimeError) as exc:  # a name too long, a loop of links
+        raise DatasetError(manifest, where, f"{_short(rel)} cannot be resolved ({exc})") from None
     if not full.is_relative_to(root):
         raise DatasetError(manifest, where, f"{rel!r} resolves outside the dataset folder (a link?)")
     return full
 
 
 def _read_npz(path: Path) -> dict[str, NDArray[Any]]:
-    """Arrays of an ``.npz``, each header checked (dtype, size) before its data is read."""
+    """Arrays of an ``.npz``, each checked on its header before its data is read.
+
+    Refused before anything is decompressed: members that together declare more than
+    ``MAX_SESSION_BYTES`` (a zip bomb) and a name used twice. Refused before the array is
+    allocated: a pickled (object) dtype, more than ``MAX_ARRAY_ELEMENTS`` elements or
+    ``8 * MAX_ARRAY_ELEMENTS`` bytes, and a header whose data is not exactly what the member
+    holds (truncated, padded or forged). A corrupt member (bad CRC, bad deflate data) is a
+    ``DatasetError`` too.
+    """
     src = str(path)
     try:
         zf = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError) as exc:
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
         raise DatasetError(src, None, f"is not a valid .npz (zip) file ({exc})") from exc
     out: dict[str, NDArray[Any]] = {}
     with zf:
-        for info in zf.infolist():
+        infos = zf.infolist()
+        declared = sum(info.file_size for info in infos)
+        if declared > MAX_SESSION_BYTES:
+            raise DatasetError(
+                src,
+                None,
+                f"its members declare {declared} bytes uncompressed, more than the {MAX_SESSION_BYTES} allowed"
+                f" ({path.stat().st_size} bytes on disk)",
+            )
+        for info in infos:
             key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            if key in out:
+                raise DatasetError(src, key, "appears twice in the archive")
             try:
                 with zf.open(info) as fh:
                     version = np.lib.format.read_magic(fh)
@@ -700,10 +786,26 @@ def _read_npz(path: Path) -> dict[str, NDArray[Any]]:
                         raise DatasetError(
                             src, key, "is a pickled (object) array; refused: sessions load without pickle"
                         )
+                    if any(d < 0 for d in shape):
+                        raise DatasetError(src, key, f"its header declares a negative dimension {shape}")
                     count = math.prod(shape)
                     if count > MAX_ARRAY_ELEMENTS:
                         raise DatasetError(
                             src, key, f"declares {count} elements, more than the {MAX_ARRAY_ELEMENTS} allowed"
+                        )
+                    nbytes = count * dtype.itemsize
+                    if nbytes > MAX_ARRAY_ELEMENTS * 8:
+                        raise DatasetError(
+                            src, key, f"declares {nbytes} bytes of data, more than the {MAX_ARRAY_ELEMENTS * 8} allowed"
+                        )
+                    held = info.file_size - fh.tell()  # bytes of the member after the header
+                    if held != nbytes:
+                        what = "truncated or forged" if held < nbytes else "data after the array"
+                        raise DatasetError(
+                            src,
+                            key,
+                            f"its header declares {shape} {dtype} ({nbytes} bytes) but the member holds"
+                            f" {held} bytes ({what})",
                         )
                 with zf.open(info) as fh:
                     out[key] = np.lib.format.read_array(fh, allow_pickle=False)
@@ -712,7 +814,5 @@ def _read_npz(path: Path) -> dict[str, NDArray[Any]]:
             except (ValueError, OSError, EOFError, zipfile.BadZipFile, RuntimeError) as exc:
                 raise DatasetError(src, key, f"cannot be read as an array ({exc})") from exc
             except Exception as exc:  # zlib.error and the like from a corrupt member
-                raise DatasetError(
-                    src, key, f"cannot be read as an array ({type(exc).__name__}: {exc})"
-                ) from exc
+                raise DatasetError(src, key, f"cannot be read as an array ({type(exc).__name__}: {exc})") from exc
     return out

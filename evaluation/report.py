@@ -2,9 +2,12 @@
 ``results.csv`` and ``figures/*.png``, rendered from a ``Results`` object.
 
 Nothing is computed here that changes a number: the figures and tables show what the runner
-measured. The HTML comes from a Jinja2 template with autoescaping, so every name that comes
-from a dataset (session, object, model metadata) is escaped. The report folder is written under
-a temporary name and moved into place; an existing non-empty folder is refused unless
+measured. Every name that comes from a dataset or a config (dataset, session, object, model
+names, reasons) is escaped wherever it goes: by Jinja2's autoescaping in the HTML, by ``_md``
+in ``report.md`` (which viewers often render as HTML: no raw HTML, links, emphasis or table
+breaks can come from a name) and by ``_tex`` in figure texts (a ``$`` would start matplotlib's
+mathtext, and a malformed one would stop the report). The report folder is written under a
+temporary name and moved into place; an existing non-empty folder is refused unless
 ``force``.
 """
 
@@ -56,6 +59,39 @@ def jsonable(obj: Any) -> Any:
 def _delay_label(entry: dict[str, Any]) -> str:
     lo, hi = entry["delay_ms_min"], entry["delay_ms_max"]
     return f"{lo:.1f} ms" if lo == hi else f"{lo:.1f}–{hi:.1f} ms ({len(entry['delays_ms'])} delays)"
+
+
+#: Characters of a name that Markdown (or the HTML a viewer makes of it) would read as syntax.
+_MD_ESCAPES = str.maketrans(
+    {
+        "&": "&amp;",
+        "<": "&lt;",
+        ">": "&gt;",
+        "\\": "\\\\",
+        "`": "\\`",
+        "|": "\\|",
+        "*": "\\*",
+        "_": "\\_",
+        "[": "\\[",
+        "]": "\\]",
+        "#": "\\#",
+    }
+)
+
+
+def _md(value: Any) -> str:
+    """``value`` as text for a line or a table cell of ``report.md``.
+
+    Line breaks become spaces (a name cannot end a table row or start a heading); ``&``, ``<``
+    and ``>`` become HTML entities (no tag, comment or autolink); ``\\ ` | * _ [ ] #`` are
+    backslash-escaped (no code span, cell break, emphasis, link, image or heading).
+    """
+    return " ".join(str(value).splitlines()).translate(_MD_ESCAPES)
+
+
+def _tex(value: Any) -> str:
+    """``value`` as literal matplotlib text: ``$`` escaped so that it never starts mathtext."""
+    return str(value).replace("$", r"\$")
 
 
 def _fmt(v: Any, spec: str = ".4g") -> str:
@@ -137,7 +173,7 @@ def _figures(results: Results) -> dict[str, bytes]:
                 marker="o",
                 ms=3,
                 ls="-" if rs[0]["family"] == "learned" else "--",
-                label=f"{model}/{stream}",
+                label=_tex(f"{model}/{stream}"),
             )
         ax.set_xlabel("lookahead m (frames)")
         ax.set_ylabel("test RMSE (deg)")
@@ -171,16 +207,16 @@ def _figures(results: Results) -> dict[str, bytes]:
         for key in leaders:
             yhat = np.asarray(tr["models"][key])
             # the prediction made at n is of psi[n + m]: plot it at t[n + m]
-            axes[0].plot(t[m:], np.degrees(yhat[: len(t) - m]), lw=0.9, label=f"{key} (m={m})")
+            axes[0].plot(t[m:], np.degrees(yhat[: len(t) - m]), lw=0.9, label=_tex(f"{key} (m={m})"))
         axes[0].set_ylabel("ψ (deg)")
-        axes[0].set_title(f"Test session {tr['session']}: reference and predictions")
+        axes[0].set_title(_tex(f"Test session {tr['session']}: reference and predictions"))
         axes[0].legend(fontsize=7, loc="upper right")
         if mode_key:
             p = np.asarray(modes[mode_key])
             axes[1].stackplot(t, p.T, labels=["hold", "move", "accelerate"][: p.shape[1]], alpha=0.8)
             axes[1].set_ylim(0, 1)
             axes[1].set_ylabel("P(mode)")
-            axes[1].set_title(f"{mode_key}: mode probabilities", fontsize=8)
+            axes[1].set_title(_tex(f"{mode_key}: mode probabilities"), fontsize=8)
             axes[1].legend(fontsize=6, loc="upper right", ncol=3)
         axes[-1].set_xlabel("t (s)")
         save("trajectories.png", fig)
@@ -193,7 +229,7 @@ def _figures(results: Results) -> dict[str, bytes]:
         width = 0.8 / max(1, len(names))
         for i, name in enumerate(names):
             v = np.asarray(mp["per_joint_rmse"][name])
-            ax.bar(np.arange(v.size) + i * width, v, width, label=f"{name} ({mp['rmse'][name]:.3f} rad)")
+            ax.bar(np.arange(v.size) + i * width, v, width, label=_tex(f"{name} ({mp['rmse'][name]:.3f} rad)"))
         ax.axhspan(0.0873, 0.0933, color="grey", alpha=0.2, label="paper: 0.087–0.093 rad overall")
         ax.set_xticks(np.arange(16) + 0.4 - width / 2, [f"{j}" for j in range(16)])
         ax.set_xlabel("Allegro joint")
@@ -290,9 +326,14 @@ def _timing_rows(results: Results) -> list[dict[str, str]]:
 
 
 def _markdown(ctx: dict[str, Any]) -> str:
-    L = [f"# teleop-intent report: {ctx['dataset']['name']}", ""]
-    L += [f"- {k}: {v}" for k, v in ctx["summary"]]
-    L += ["", "## Verdict", ""] + [f"- {s}" for s in ctx["verdict"]]
+    """``report.md``: every value that is not fixed text goes through ``_md``."""
+
+    def row(*cells: Any) -> str:
+        return "| " + " | ".join(_md(c) for c in cells) + " |"
+
+    L = [f"# teleop-intent report: {_md(ctx['dataset']['name'])}", ""]
+    L += [f"- {_md(k)}: {_md(v)}" for k, v in ctx["summary"]]
+    L += ["", "## Verdict", ""] + [f"- {_md(s)}" for s in ctx["verdict"]]
     L += [
         "",
         "## Paper's Table 2 beside ours (test MSE / MAE on min-max normalised ψ, m = 1)",
@@ -301,7 +342,7 @@ def _markdown(ctx: dict[str, Any]) -> str:
         "|---|---|---|---|---|---|",
     ]
     L += [
-        f"| {r['label']} | {r['ours_model']} | {r['paper_mse']} | {r['ours_mse']} | {r['paper_mae']} | {r['ours_mae']} |"
+        row(r["label"], r["ours_model"], r["paper_mse"], r["ours_mse"], r["paper_mae"], r["ours_mae"])
         for r in ctx["paper"]
     ]
     for block in ctx["tables"]:
@@ -313,8 +354,19 @@ def _markdown(ctx: dict[str, Any]) -> str:
             "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         L += [
-            f"| {r['model']} | {r['rmse_deg']} | {r['mse']} | {r['ci']} | {r['mae']} | {r['mse_norm']} | {r['mae_norm']}"
-            f" | {r['skill']} | {r['coverage']} | {r['n']} | {r['mcs']} |"
+            row(
+                r["model"],
+                r["rmse_deg"],
+                r["mse"],
+                r["ci"],
+                r["mae"],
+                r["mse_norm"],
+                r["mae_norm"],
+                r["skill"],
+                r["coverage"],
+                r["n"],
+                r["mcs"],
+            )
             for r in block["rows"]
         ]
     L += [
@@ -324,23 +376,22 @@ def _markdown(ctx: dict[str, Any]) -> str:
         "| model | fit (s) | p50 (µs) | p99 (µs) | frames/s (series) | params |",
         "|---|---|---|---|---|---|",
     ]
-    L += [
-        f"| {r['model']} | {r['fit_s']} | {r['p50']} | {r['p99']} | {r['throughput']} | {r['params']} |"
-        for r in ctx["timing"]
-    ]
+    L += [row(r["model"], r["fit_s"], r["p50"], r["p99"], r["throughput"], r["params"]) for r in ctx["timing"]]
     L += ["", "## Delay analysis", ""]
     for e in ctx["delay"]["entries"]:
         top = e["models"][:3]
         L.append(
-            f"- {_delay_label(e)} → m = {e['lookahead']}: "
+            f"- {_md(_delay_label(e))} → m = {e['lookahead']}: "
             + "; ".join(
-                f"{x['model']}/{x['stream']} RMSE {x['rmse_deg']:.2f}° for {x['compute_ms']:.3f} ms of compute"
+                _md(f"{x['model']}/{x['stream']} RMSE {x['rmse_deg']:.2f}° for {x['compute_ms']:.3f} ms of compute")
                 for x in top
             )
         )
     if ctx["skipped"]:
-        L += ["", "## Skipped", ""] + [f"- {s['model']} ({s['stream']}): {s['reason']}" for s in ctx["skipped"]]
-    L += ["", "## Figures", ""] + [f"![{n}](figures/{n})" for n in ctx["figure_names"]]
+        L += ["", "## Skipped", ""] + [
+            f"- {_md(s['model'])} ({_md(s['stream'])}): {_md(s['reason'])}" for s in ctx["skipped"]
+        ]
+    L += ["", "## Figures", ""] + [f"![{_md(n)}](figures/{n})" for n in ctx["figure_names"]]
     return "\n".join(L) + "\n"
 
 
