@@ -94,8 +94,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         raise CLIError(f"--workers: must be >= 1, got {args.workers}")
     video = VideoCodec(args.video_codec) if args.video else False
     t0 = time.perf_counter()
+    file = _config_file(args)
+    world = file.world if file is not None and file.world is not None else WorldConfig()
     ds = simulate_dataset(
-        WorldConfig(),
+        world,
         seed=args.seed,
         out=args.out,
         quick=args.quick,
@@ -147,7 +149,15 @@ def _cmd_extract_video(args: argparse.Namespace) -> int:
         reference_id=args.reference_id,
         calibration=args.calibration,
     )
-    r = est.scan_video(args.video)
+    import warnings
+
+    from estimators.vision import VideoReadWarning
+
+    with warnings.catch_warnings():  # said below in one line, not as a Python warning
+        warnings.simplefilter("ignore", VideoReadWarning)
+        r = est.scan_video(args.video)
+    if r.problem:
+        print(f"note: {args.video}: {r.problem}; the {len(r.t)} frames read are kept", file=sys.stderr)
     psi = smooth_runs(r.psi, args.smooth)
     session = Session(t=r.t, psi=psi, psi_vis=r.psi, object=args.object, name=out.stem)
     has_ref = args.reference_id is not None
@@ -198,19 +208,93 @@ def _float_list(text: str, option: str) -> tuple[float, ...]:
     return vals
 
 
-def _run_config(args: argparse.Namespace):
+def _config_file(args: argparse.Namespace):
+    """The ``--config`` file, read and validated (None without the option)."""
+    if getattr(args, "config", None) is None:
+        return None
+    from evaluation.config import read_config
+
+    return read_config(args.config)
+
+
+def _run_config(args: argparse.Namespace, file=None):
+    """RunConfig from its defaults, then the ``--config`` file's [run] table, then the options."""
     from evaluation.runner import RunConfig
 
-    kw = {"preset": args.preset, "seed": args.seed, "device": args.device}
+    kw = dict(file.run) if file is not None else {}
+    for name in ("preset", "seed", "device"):
+        if getattr(args, name) is not None:
+            kw[name] = getattr(args, name)
     if args.lookahead:
         kw["lookaheads"] = _int_list(args.lookahead, "--lookahead")
     if args.models:
         kw["models"] = tuple(m.strip() for m in args.models.split(",") if m.strip())
     if args.delay_ms:
         kw["delay_ms"] = _float_list(args.delay_ms, "--delay-ms")
-    if args.preset == "quick":
-        kw.update(bootstrap_reps=200, timing_steps=500)
+    if kw.get("preset") == "quick":  # smaller statistics for the first look, unless the file sets them
+        kw.setdefault("bootstrap_reps", 200)
+        kw.setdefault("timing_steps", 500)
     return RunConfig(**kw)
+
+
+def _training_folder(args: argparse.Namespace, fingerprint: dict) -> tuple[Path, bool]:
+    """The folder of training states (``--checkpoints`` or ``OUT.training``) and whether the
+    user named it; checks ``--resume`` against what is there."""
+    import shutil
+
+    explicit = args.checkpoints is not None
+    folder = args.checkpoints if explicit else args.out.with_name(args.out.name + ".training")
+    option = "--checkpoints" if explicit else f"training state {folder}"
+    stamp = folder / "run.json"
+    has_state = folder.is_dir() and any(folder.iterdir())
+    if args.resume:
+        if not stamp.is_file():
+            raise CLIError(f"--resume: {folder} holds no interrupted run to continue (no run.json)")
+        try:
+            old = json.loads(stamp.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise CLIError(f"--resume: {stamp} is damaged ({exc}); delete {folder} and start afresh") from None
+        if old != fingerprint:
+            keys = sorted(k for k in set(old) | set(fingerprint) if old.get(k) != fingerprint.get(k))
+            raise CLIError(
+                f"--resume: {folder} is the state of another run (differs in {', '.join(keys)});"
+                " use the same options, or drop --resume to start afresh"
+            )
+        return folder, explicit
+    if has_state:
+        if not args.force:
+            raise CLIError(
+                f"{option}: {folder} holds the training state of an unfinished run; pass --resume to"
+                " continue it or --force to start afresh"
+            )
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(json.dumps(fingerprint, indent=1) + "\n", encoding="utf-8")
+    return folder, explicit
+
+
+def _benchmark(args: argparse.Namespace, folder: Path, run):
+    """Run ``run(checkpoints, resume)``; on Ctrl-C say what was not finished and what is kept.
+
+    Any other error of a fresh run removes the default training folder it made: only an
+    interrupted run leaves one behind, to be resumed."""
+    import shutil
+
+    from evaluation.runner import RunInterrupted
+
+    try:
+        results = run(folder, args.resume)
+    except RunInterrupted as exc:
+        raise KeyboardInterrupt(
+            f"{exc}\n{PROG}: not written: the report ({args.out} is as it was). The trainings finished so"
+            f" far and the last epoch of an interrupted one are in {folder}: run the same command with"
+            " --resume to continue"
+        ) from None
+    except BaseException:
+        if not args.resume and args.checkpoints is None:
+            shutil.rmtree(folder, ignore_errors=True)
+        raise
+    return results
 
 
 def _check_out(out: Path, force: bool) -> None:
@@ -241,44 +325,81 @@ def _show(results, out: Path, quiet: bool) -> None:
     print(f"wall time {results.wall_s:.1f} s")
 
 
+def _fingerprint(command: str, config, **extra) -> dict:
+    """What a ``--resume`` must find unchanged."""
+    from dataclasses import asdict
+
+    return {"command": command, "config": json.loads(json.dumps(asdict(config), default=str)), **extra}
+
+
+def _finish(results, args: argparse.Namespace, folder: Path, explicit: bool) -> int:
+    import shutil
+
+    from evaluation.report import write_report
+
+    out = write_report(results, args.out, force=args.force)
+    if not explicit:  # the report is complete: the default training folder has done its job
+        shutil.rmtree(folder, ignore_errors=True)
+    _show(results, out, args.quiet)
+    return 0
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from evaluation.dataset import load_dataset
-    from evaluation.report import write_report
     from evaluation.runner import run_benchmark
 
-    config = _run_config(args)
+    config = _run_config(args, _config_file(args))
     _check_out(args.out, args.force)
     ds = load_dataset(args.dataset)
     test = load_dataset(args.test) if args.test is not None else None
     progress = not args.quiet and sys.stderr.isatty()
-    results = run_benchmark(ds, config, test_dataset=test, progress=progress)
-    out = write_report(results, args.out, force=args.force)
-    _show(results, out, args.quiet)
-    return 0
+    fp = _fingerprint(
+        "evaluate", config, dataset=str(args.dataset.resolve()), test=None if test is None else str(args.test.resolve())
+    )
+
+    def run(folder: Path, resume: bool):
+        return run_benchmark(ds, config, test_dataset=test, progress=progress, checkpoints=folder, resume=resume)
+
+    folder, explicit = _training_folder(args, fp)
+    results = _benchmark(args, folder, run)
+    return _finish(results, args, folder, explicit)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     import time
 
-    from evaluation.report import write_report
     from evaluation.runner import run_benchmark
-    from evaluation.synthetic import simulate_dataset
+    from evaluation.synthetic import config_to_dict, simulate_dataset
 
-    config = _run_config(args)
+    file = _config_file(args)
+    config = _run_config(args, file)
     _check_out(args.out, args.force)
     progress = not args.quiet and sys.stderr.isatty()
+    world = file.world if file is not None and file.world is not None else _world_for(config.preset)
+    fp = _fingerprint("run", config, world=json.loads(json.dumps(config_to_dict(world))))
+    folder, explicit = _training_folder(args, fp)  # checked before the minute of simulation
     t0 = time.perf_counter()
-    world = _world_for(args.preset)
     if progress:
-        print(f"simulating the default synthetic dataset ({world.name}) ...", file=sys.stderr)
-    ds = simulate_dataset(world, seed=args.seed, progress=progress)
+        print(f"simulating the synthetic dataset ({world.name}) ...", file=sys.stderr)
+    try:
+        ds = simulate_dataset(world, seed=config.seed, progress=progress)
+    except BaseException as exc:
+        if not args.resume and args.checkpoints is None:
+            import shutil
+
+            shutil.rmtree(folder, ignore_errors=True)
+        if isinstance(exc, KeyboardInterrupt):
+            raise KeyboardInterrupt("interrupted while simulating the dataset; nothing was written") from None
+        raise
     sim_s = time.perf_counter() - t0
-    results = run_benchmark(ds, config, progress=progress)
+
+    def run(folder: Path, resume: bool):
+        return run_benchmark(ds, config, progress=progress, checkpoints=folder, resume=resume)
+
+    results = _benchmark(args, folder, run)
     results.sections["simulation_s"] = sim_s
     results.wall_s += sim_s
-    out = write_report(results, args.out, force=args.force)
-    _show(results, out, args.quiet)
-    return 0
+    return _finish(results, args, folder, explicit)
 
 
 def _world_for(preset: str):
@@ -296,14 +417,26 @@ def _world_for(preset: str):
 def _add_run_options(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--out", type=Path, default=Path(out_default), help=f"report folder (default {out_default})")
     p.add_argument(
-        "--preset", choices=["quick", "standard", "paper"], default="standard",
+        "--preset", choices=["quick", "standard", "paper"], default=None,
         help="training budget: quick (< 1 min), standard (default, < 5 min), paper (Table 1, slow)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="seed of every random choice (default 0)")
     p.add_argument("--lookahead", help="comma-separated lookaheads m in frames (default 1,2,3,5,10)")
     p.add_argument("--models", help="comma-separated model names (Name or Name/stream; default all)")
     p.add_argument("--delay-ms", help="round-trip delays for the delay analysis (default: recorded ones)")
-    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="device of the networks")
+    p.add_argument("--device", choices=["cpu", "cuda"], default=None, help="device of the networks (default cpu)")
+    p.add_argument(
+        "--config", type=Path, metavar="FILE.toml",
+        help="a configuration file ([run], [world] tables; options given here override it)",
+    )
+    p.add_argument(
+        "--checkpoints", type=Path, metavar="DIR",
+        help="keep the networks' training state here (default: OUT.training, removed once the report is written)",
+    )
+    p.add_argument(
+        "--resume", action="store_true",
+        help="continue an interrupted run from its training state (same command and options)",
+    )
     p.add_argument("--force", action="store_true", help="replace a non-empty --out")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -352,6 +485,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--workers", type=int, help="worker processes (default: the cores available)")
     sim.add_argument(
         "--figures", type=Path, metavar="DIR", help="also draw the README figures into DIR"
+    )
+    sim.add_argument(
+        "--config", type=Path, metavar="FILE.toml", help="a configuration file; its [world] table sets the world"
     )
     sim.add_argument("--force", action="store_true", help="replace OUT if it exists")
     sim.set_defaults(func=_cmd_simulate)
@@ -416,8 +552,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:  # the message says what was not finished, when known
+        print(f"{PROG}: {exc or 'interrupted'}", file=sys.stderr)
         return 130
     except (CLIError, DatasetError, FileExistsError, FileNotFoundError, ValueError) as exc:
         if args.debug:

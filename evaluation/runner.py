@@ -11,12 +11,15 @@ report computes.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import re
 import sys
 import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,7 +34,7 @@ from evaluation.splits import Split, SplitMode, split_sessions, train_val_split
 from evaluation.streams import StreamSet, build_streams
 from evaluation.timing import machine_info, time_predictor
 
-__all__ = ["RESULTS_VERSION", "Results", "RunConfig", "run_benchmark"]
+__all__ = ["RESULTS_VERSION", "Results", "RunConfig", "RunInterrupted", "run_benchmark"]
 
 #: Version of the ``results.json`` layout.
 RESULTS_VERSION = "1"
@@ -110,6 +113,33 @@ class RunConfig:
         if self.learned_lookaheads is not None:
             object.__setattr__(self, "learned_lookaheads", tuple(sorted({int(m) for m in self.learned_lookaheads})))
         object.__setattr__(self, "delay_ms", tuple(float(d) for d in self.delay_ms))
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_benchmark`; ``str()`` says where it stopped and what is kept.
+
+    Attributes
+    ----------
+    stage : str
+        What was running (e.g. ``fitting EncoderPredictor/vis at m=3``).
+    done, total : int
+        Model fits finished, of those planned.
+    training : str or None
+        The interrupted training's own account (epochs done, saved state), if one was running.
+    checkpoints : Path or None
+        The folder of training states a ``--resume`` continues from.
+    """
+
+    def __init__(self, stage: str, done: int, total: int, training: str | None, checkpoints: Path | None) -> None:
+        super().__init__(stage)
+        self.stage, self.done, self.total = stage, done, total
+        self.training, self.checkpoints = training, checkpoints
+
+    def __str__(self) -> str:
+        text = f"interrupted while {self.stage} ({self.done} of {self.total} model fits finished)"
+        if self.training:
+            text += f"; {self.training}"
+        return text
 
 
 @dataclass
@@ -211,6 +241,8 @@ def run_benchmark(
     test_dataset: Dataset | None = None,
     progress: bool | Callable[[str], None] = False,
     extra_specs: Sequence[ModelSpec] = (),
+    checkpoints: str | Path | None = None,
+    resume: bool = False,
 ) -> Results:
     """Fit, score and time every model of the run on ``dataset``.
 
@@ -226,11 +258,53 @@ def run_benchmark(
         ``True`` prints stage lines to stderr; a callable receives them.
     extra_specs : sequence of ModelSpec
         Models of your own, run and scored like the built-in ones.
+    checkpoints : path-like, optional
+        A folder for the state of every network training (``models.resume``), saved after each
+        epoch, one subfolder per fit.
+    resume : bool
+        Continue from the states in ``checkpoints``: finished trainings are not run again, an
+        interrupted one goes on from its last epoch; the results are those of an uninterrupted
+        run (but for timing).
 
     Returns
     -------
     Results
+
+    Raises
+    ------
+    RunInterrupted
+        On Ctrl-C (a ``KeyboardInterrupt``), saying what was not finished.
     """
+    ckdir = Path(checkpoints) if checkpoints is not None else None
+    if resume and ckdir is None:
+        raise ValueError("resume needs a checkpoints folder")
+    where = {"stage": "preparing the run", "done": 0, "total": 0}
+    try:
+        return _run(dataset, config, test_dataset, progress, extra_specs, ckdir, resume, where)
+    except KeyboardInterrupt as exc:
+        training = str(exc) if type(exc).__name__ == "TrainingInterrupted" else None
+        raise RunInterrupted(where["stage"], where["done"], where["total"], training, ckdir) from None
+
+
+def _stage(ckdir: Path | None, name: str, resume: bool) -> contextlib.AbstractContextManager[Any]:
+    """Checkpointing of the trainings in one stage of the run (nothing without a folder)."""
+    if ckdir is None:
+        return contextlib.nullcontext()
+    from models.resume import checkpointing
+
+    return checkpointing(ckdir / re.sub(r"[^A-Za-z0-9_.=-]+", "_", name), resume=resume)
+
+
+def _run(
+    dataset: Dataset,
+    config: RunConfig | None,
+    test_dataset: Dataset | None,
+    progress: bool | Callable[[str], None],
+    extra_specs: Sequence[ModelSpec],
+    ckdir: Path | None,
+    resume: bool,
+    where: dict[str, Any],
+) -> Results:
     config = config or RunConfig()
     log = progress if callable(progress) else _Progress(bool(progress))
     t_start = time.perf_counter()
@@ -267,7 +341,9 @@ def run_benchmark(
     split = _make_split(task, test_task, config, W, max(lookaheads))
     log(f"split ({split.mode.value}): {split.summary()} frames; gap {split.gap}; W = {W}; lookaheads {lookaheads}")
 
-    streams = build_streams(split, kin_factory=context.get("kin_factory"), log=log)
+    where["stage"] = "building the observation streams (fitting the kinaesthetic regressor)"
+    with _stage(ckdir, "streams", resume):
+        streams = build_streams(split, kin_factory=context.get("kin_factory"), log=log)
     for k, why in streams.skipped.items():
         skipped.append({"model": "(stream)", "stream": k, "reason": why})
     avail = set(streams.streams)
@@ -294,6 +370,7 @@ def run_benchmark(
     traces: dict[str, Any] = {}
     plan = [(m, spec) for m in lookaheads for spec in runnable if spec.family is not Family.LEARNED or m in learned_m]
     total = len(plan)
+    where["total"] = total
     k = 0
     for m in lookaheads:
         errs: dict[str, NDArray[np.float64]] = {}
@@ -302,6 +379,7 @@ def run_benchmark(
         for spec in runnable:
             if spec.family is Family.LEARNED and m not in learned_m:
                 continue
+            where.update(stage=f"fitting {spec.key} at m={m}", done=k)
             k += 1
             log(f"[{k}/{total}] m={m}: fitting {spec.key}")
             train = [s.select(*spec.inputs) for s in streams.train]
@@ -309,7 +387,13 @@ def run_benchmark(
             t0 = time.perf_counter()
             try:
                 pred = spec.build(m, context)
-                pred.fit(train, val)
+                with _stage(ckdir, f"{spec.key}-m{m}", resume):
+                    pred.fit(train, val)
+            except ValueError as exc:
+                if type(exc).__name__ == "ResumeError":  # the user's --resume cannot go on: stop
+                    raise
+                skipped.append({"model": spec.name, "stream": spec.stream, "reason": f"fit failed at m={m}: {exc}"})
+                continue
             except Exception as exc:  # a model that cannot be fitted is reported, not fatal
                 skipped.append({"model": spec.name, "stream": spec.stream, "reason": f"fit failed at m={m}: {exc}"})
                 continue
@@ -357,9 +441,12 @@ def run_benchmark(
         rows += _rows_for(m, errs, per_obj_err, info, psi_range, config)
         statistics[str(m)] = _statistics(m, errs, info, config)
 
+    where.update(stage="comparing the glove-to-Allegro mappings", done=k)
+    with _stage(ckdir, "mapping", resume):
+        mapping = _mapping_section(dataset, config, log)
     sections = {
         "pca": _glove_pca(dataset),
-        "mapping": _mapping_section(dataset, config, log),
+        "mapping": mapping,
         "learned_lookaheads": sorted(learned_m & set(lookaheads)),
     }
     results = Results(

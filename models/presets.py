@@ -17,17 +17,31 @@ preset     model       epochs  batch  lr      other
 paper      all         200     16     1e-4    no early stopping, no clipping, stride 1
 standard   mapping     30      128    3e-3    patience 5, best weights, clip 1.0
 standard   kin         30      128    3e-3    patience 5, best weights, clip 1.0
-standard   encoder     20      64     1e-3    patience 4, best weights, clip 1.0, stride 2
+standard   encoder     20      128    2e-3    patience 4, best weights, clip 1.0, stride 4
 quick      mapping     8       256    1e-2    patience 3, best weights, clip 1.0, stride 2
 quick      kin         8       256    1e-2    patience 3, best weights, clip 1.0, stride 2
 quick      encoder     3       256    3e-3    patience 2, best weights, clip 1.0, stride 4
 =========  ==========  ======  =====  ======  ============================================
 
 Why these: the encoder's validation loss is noisy from epoch to epoch, so early stopping keeps
-the best epoch (``restore_best``); a larger batch or learning rate (tried: 128 / 2e-3, 12
-epochs) trained faster but ended worse than persistence on ψ_vis, 64 / 1e-3 over 20 epochs
-ended 18 % better than persistence. Windows overlap in all but one frame, so a stride of 2
-loses little and halves the time. Table 1 gives the encoder's schedule; the paper states none
+the best epoch (``restore_best``). The four encoder trainings of a ``standard`` run (ψ_vis and
+ψ_kin at m = 1 and 3) are most of its time, so the schedule was chosen for the run's 5-minute
+budget: test RMSE (deg) on the default dataset, seed 0, one torch thread, all four together:
+
+=====================  ======  ======  ======  ======  ==========
+schedule               vis@1   kin@1   vis@3   kin@3   fits (s)
+=====================  ======  ======  ======  ======  ==========
+persistence            1.53    3.50    4.20    4.31
+64 / 1e-3, stride 2    2.29    3.45    2.58    4.37    188
+128 / 2e-3, stride 2   1.52    4.09    2.76    4.24    149
+64 / 1e-3, stride 4    2.07    3.73    3.12    4.85    92
+128 / 2e-3, stride 3   2.01    3.77    3.02    4.64    96
+128 / 2e-3, stride 4   2.06    3.68    3.11    4.94    80
+=====================  ======  ======  ======  ======  ==========
+
+Windows overlap in all but one frame, so a stride of 4 still sees every frame in four windows
+per epoch; it costs some accuracy at m = 3 (the differences between the strided rows are about
+their spread from seed to seed) and halves the time. The filters beat every row at m = 3. Table 1 gives the encoder's schedule; the paper states none
 for its mapping and kinaesthetic networks, so ``paper`` uses Table 1 for them too (expect
 hours on a CPU: 200 epochs of ~17 000 windows in batches of 16).
 """
@@ -74,7 +88,7 @@ _TABLE: dict[tuple[Preset, ModelKind], TrainConfig] = {
         epochs=30, batch_size=128, lr=3e-3, patience=5, restore_best=True, grad_clip=1.0
     ),
     (Preset.STANDARD, ModelKind.ENCODER): TrainConfig(
-        epochs=20, batch_size=64, lr=1e-3, patience=4, restore_best=True, grad_clip=1.0, stride=2
+        epochs=20, batch_size=128, lr=2e-3, patience=4, restore_best=True, grad_clip=1.0, stride=4
     ),
     (Preset.QUICK, ModelKind.MAPPING): TrainConfig(
         epochs=8, batch_size=256, lr=1e-2, patience=3, restore_best=True, grad_clip=1.0, stride=2

@@ -21,7 +21,6 @@ import copy
 import enum
 import logging
 import math
-import os
 import sys
 import time
 import warnings
@@ -34,6 +33,7 @@ from numpy.typing import NDArray
 from torch import nn
 
 from models.pipeline import MinMaxScaler
+from models.resume import ResumeError, TrainingInterrupted, fingerprint, load_state, next_state, save_state
 
 __all__ = [
     "Device",
@@ -92,8 +92,9 @@ class TrainConfig:
     #   stride. Validation always uses every sample.
     seed: int = 0  # weights from seed, shuffling from seed + 1, dropout from seed + 2
     device: Device = Device.CPU  # where the training runs; the model comes back on the CPU
-    threads: int | None = None  # torch intra-op threads while training; None = min(2, CPUs),
-    #   restored afterwards
+    threads: int | None = None  # torch intra-op threads while training; None = 1 (these networks
+    #   are small: a second thread gained nothing on 2 cores, and beside any other busy process
+    #   it made training 3-5x slower), restored afterwards
     progress: bool = True  # a progress bar on stderr, only when stderr is a terminal
     eval_batch_size: int = 4096  # batch of the validation passes (memory only, same result)
 
@@ -304,6 +305,22 @@ def _mean_loss(model: nn.Module, x: torch.Tensor, y: torch.Tensor, batch: int) -
     return total / (y.shape[0] * y.shape[1])
 
 
+def _restore(
+    saved: Any, model: nn.Module, optim: torch.optim.Optimizer, shuffle: torch.Generator, device: torch.device
+) -> int:
+    """Put a saved training state back into model, optimiser and generators; return its epoch."""
+    try:
+        model.load_state_dict({k: v.to(device) for k, v in saved.model.items()}, strict=True)
+        sd = optim.state_dict()
+        sd["state"] = {i: {k: v.to(device) for k, v in st.items()} for i, st in saved.optim.items()}
+        optim.load_state_dict(sd)
+        shuffle.set_state(saved.shuffle)
+        torch.set_rng_state(saved.global_rng)
+    except (RuntimeError, KeyError, ValueError) as exc:
+        raise ResumeError(f"the saved training state does not fit this network ({exc}); run without --resume") from None
+    return int(saved.loop["epoch"])
+
+
 def train(
     model: nn.Module, data: TrainData, cfg: TrainConfig | None = None, *, label: str = "train"
 ) -> TrainResult:
@@ -353,7 +370,7 @@ def train(
         yv = tensor(y_scaler.transform(data.y_val))  # (Nv, d)
     n = int(x.shape[0])
 
-    threads = cfg.threads or max(1, min(2, os.cpu_count() or 1))
+    threads = cfg.threads or 1
     old_threads = torch.get_num_threads()
     fork_devices = [device.index or 0] if device.type == "cuda" else []
     bar = _ProgressBar(cfg.epochs, cfg.progress, label)
@@ -361,6 +378,11 @@ def train(
     val_loss: list[float] = []
     best, best_epoch, best_state, wait = math.inf, -1, None, 0
     stopped = False
+    state_stem, resume = next_state(label)
+    schedule = {k: v for k, v in cfg.to_dict().items() if k not in ("progress", "eval_batch_size")}
+    data_id = fingerprint(data.x, data.y, data.x_val, data.y_val) + f";{data.scaling.value}"
+    spent = 0.0  # seconds of earlier runs of a resumed training
+    saved_epochs = 0  # epochs whose state is on disk
     t0 = time.perf_counter()
     try:
         torch.set_num_threads(threads)
@@ -370,7 +392,19 @@ def train(
             model.to(device)
             # fused: one kernel for all parameters (many small tensors here); same update rule
             optim = torch.optim.Adam(model.parameters(), lr=cfg.lr, eps=ADAM_EPS, fused=True)
-            for epoch in range(cfg.epochs):
+            start = 0
+            saved = load_state(state_stem, schedule=schedule, data=data_id) if state_stem and resume else None
+            if saved is not None:
+                start = saved_epochs = _restore(saved, model, optim, shuffle, device)
+                lp = saved.loop
+                train_loss, val_loss = list(lp["train_loss"]), list(lp["val_loss"])
+                best, best_epoch, wait, stopped = lp["best"], lp["best_epoch"], lp["wait"], lp["stopped"]
+                spent = float(lp.get("seconds", 0.0))
+                best_state = {k: v.to(device) for k, v in saved.best.items()} if saved.best is not None else None
+                log.info("%s: resumed from %s after epoch %d", label, state_stem, start)
+            for epoch in range(start, cfg.epochs):
+                if stopped:
+                    break
                 model.train()
                 order = torch.randperm(n, generator=shuffle).to(device)  # (N,)
                 total = 0.0
@@ -398,7 +432,21 @@ def train(
                 bar.update(epoch + 1, train_loss[-1], v)
                 if early and wait >= cfg.patience:
                     stopped = True
-                    break
+                if state_stem is not None:
+                    loop = {
+                        "epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss, "best": best,
+                        "best_epoch": best_epoch, "wait": wait, "stopped": stopped,
+                        "seconds": spent + time.perf_counter() - t0,
+                    }  # fmt: skip
+                    save_state(
+                        state_stem, model=model, optim=optim, best_state=best_state, shuffle=shuffle,
+                        loop=loop, schedule=schedule, data=data_id,
+                    )  # fmt: skip
+                    saved_epochs = epoch + 1
+    except KeyboardInterrupt:
+        if state_stem is None:
+            raise TrainingInterrupted(label, len(train_loss), cfg.epochs, None) from None
+        raise TrainingInterrupted(label, saved_epochs, cfg.epochs, state_stem if saved_epochs else None) from None
     finally:
         torch.set_num_threads(old_threads)
         bar.close()
@@ -410,7 +458,7 @@ def train(
     if not data.has_val:
         best_epoch = len(train_loss) - 1
     model.to("cpu").eval()
-    fit_s = time.perf_counter() - t0
+    fit_s = spent + time.perf_counter() - t0
     log.info(
         "%s: %d epochs in %.1f s, train loss %.3g, best val %.3g at epoch %d",
         label,
