@@ -102,14 +102,20 @@ def coverage(y: ArrayLike, yhat: ArrayLike, variance: ArrayLike, level: float = 
 
 
 def _block_length(x: NDArray[np.float64]) -> int:
-    """Politis–White optimal block length for the moving-block bootstrap (at least 1)."""
+    """Politis–White optimal block length for the moving-block bootstrap (at least 1); n^(1/3)
+    where the series is too short for its estimate."""
     from arch.bootstrap import optimal_block_length
 
     if np.ptp(x) == 0:
         return 1
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        b = float(optimal_block_length(x)["circular"].iloc[0])
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            b = float(optimal_block_length(x)["circular"].iloc[0])
+    except (ValueError, np.linalg.LinAlgError):  # too few samples for its autocorrelation estimate
+        b = math.nan
+    if not math.isfinite(b):
+        b = x.size ** (1 / 3)  # the rate-optimal order of the block length, n^(1/3)
     return int(min(max(1, math.ceil(b)), max(1, x.size // 3)))
 
 

@@ -41,6 +41,10 @@ class ModelSpec:
         Its input window r (frames; 1 for a filter).
     build : callable (lookahead, context) -> Predictor
         Makes the unfitted predictor.
+    fit_once : bool
+        Its fitted parameters do not depend on the lookahead (the filters: R, Q and the IMM's
+        transitions are fitted on one-step innovations), so the runner fits it at the first m
+        and runs a copy with ``lookahead`` set at every other m: the same numbers as a refit.
     """
 
     name: str
@@ -49,6 +53,7 @@ class ModelSpec:
     family: Family
     window: int
     build: Callable[[int, dict[str, Any]], Predictor]
+    fit_once: bool = False
 
     @property
     def key(self) -> str:
@@ -67,7 +72,7 @@ STREAM_INPUTS = {
 
 
 def _classical(name: str, stream: str, make: Callable[[int], Predictor]) -> ModelSpec:
-    return ModelSpec(name, stream, STREAM_INPUTS[stream], Family.CLASSICAL, 1, lambda m, ctx: make(m))
+    return ModelSpec(name, stream, STREAM_INPUTS[stream], Family.CLASSICAL, 1, lambda m, ctx: make(m), fit_once=True)
 
 
 def default_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, str]]:

@@ -12,6 +12,7 @@ report computes.
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
 import re
 import sys
@@ -371,6 +372,7 @@ def _run(
     plan = [(m, spec) for m in lookaheads for spec in runnable if spec.family is not Family.LEARNED or m in learned_m]
     total = len(plan)
     where["total"] = total
+    fitted_once: dict[str, tuple[Any, float]] = {}  # key -> (predictor fitted at the first m, its fit time)
     k = 0
     for m in lookaheads:
         errs: dict[str, NDArray[np.float64]] = {}
@@ -381,14 +383,19 @@ def _run(
                 continue
             where.update(stage=f"fitting {spec.key} at m={m}", done=k)
             k += 1
-            log(f"[{k}/{total}] m={m}: fitting {spec.key}")
+            log(f"[{k}/{total}] m={m}: " + (f"{spec.key} (fitted once)" if spec.key in fitted_once else f"fitting {spec.key}"))
             train = [s.select(*spec.inputs) for s in streams.train]
             val = [s.select(*spec.inputs) for s in streams.val]
             t0 = time.perf_counter()
             try:
-                pred = spec.build(m, context)
-                with _stage(ckdir, f"{spec.key}-m{m}", resume):
-                    pred.fit(train, val)
+                if spec.key in fitted_once:  # the same parameters at every m: a copy, not a refit
+                    first, fit_s = fitted_once[spec.key]
+                    pred = copy.deepcopy(first)
+                    pred.lookahead = m
+                else:
+                    pred = spec.build(m, context)
+                    with _stage(ckdir, f"{spec.key}-m{m}", resume):
+                        pred.fit(train, val)
             except ValueError as exc:
                 if type(exc).__name__ == "ResumeError":  # the user's --resume cannot go on: stop
                     raise
@@ -397,7 +404,10 @@ def _run(
             except Exception as exc:  # a model that cannot be fitted is reported, not fatal
                 skipped.append({"model": spec.name, "stream": spec.stream, "reason": f"fit failed at m={m}: {exc}"})
                 continue
-            fit_s = time.perf_counter() - t0
+            if spec.key not in fitted_once:
+                fit_s = time.perf_counter() - t0
+                if spec.fit_once:
+                    fitted_once[spec.key] = (pred, fit_s)
             context["fitted"][(spec.key, m)] = pred
             e_all, var_all, by_obj = [], [], {}
             ok = True

@@ -244,3 +244,26 @@ def test_networks_refuse_a_constant_training_series_with_a_clear_message(value: 
     with pytest.raises(ValueError, match="constant") as info:
         enc.fit([s], [s])
     assert "zero range" in str(info.value)
+
+
+def test_a_dataset_of_short_sessions_still_gets_intervals() -> None:
+    """Two sessions of 300 frames leave a few dozen scored samples per part: too few for the
+    Politis-White estimate of the block length, which then falls back to n^(1/3)."""
+    import math
+
+    from evaluation.metrics import _block_length, mse_interval
+    from evaluation.runner import run_benchmark
+    from tests.test_runner import make_dataset
+
+    rng = np.random.default_rng(0)
+    for n in (2, 3, 5, 8, 12):
+        e = rng.normal(size=n)
+        assert 1 <= _block_length(e**2) <= max(1, n // 3)
+        lo, hi = mse_interval(e, np.zeros(n), reps=100)
+        assert math.isfinite(lo) and lo <= float(np.mean(e**2)) <= hi
+    res = run_benchmark(
+        make_dataset(n_sessions=2, n=300),
+        RunConfig(models=("Persistence", "KalmanCV"), lookaheads=(1,), bootstrap_reps=60, timing_steps=50),
+    )
+    rows = [r for r in res.rows if r["object"] == "all"]
+    assert rows and all(math.isfinite(r["mse_lo"]) and r["mse_lo"] <= r["mse"] <= r["mse_hi"] for r in rows)
