@@ -6,10 +6,10 @@ the whole ``run`` in under a minute; ``standard`` — the whole run in under 5 m
 cores; ``paper`` — Table 1 exactly, however long it takes.
 
 The ``standard`` choices were measured on the default synthetic dataset (12 task sessions of
-1801 frames, time split 0.8/0.1/0.1, so ~16 900 training frames and, at stride 2, ~8 400
+1801 frames, time split 0.8/0.1/0.1, so ~16 900 training frames and, at stride 4, ~4 200
 training windows per encoder) on the project's 2-core machine; the figures are in
-the README ("Learned models"). The paper pipeline (KinRegressor + both encoders + stacking) then trains in
-96–111 s and the mapping comparison in ~9 s, on that machine while other jobs ran:
+the README ("Learned models"). In a ``standard`` run each encoder then trains in 20–23 s and
+the kinaesthetic regressor in ~5 s (one torch thread, nothing else running):
 
 =========  ==========  ======  =====  ======  ============================================
 preset     model       epochs  batch  lr      other
