@@ -518,6 +518,9 @@ class EncoderPredictor(NetworkModel, BasePredictor):
     requires_fit: ClassVar[bool] = True
     handles_missing: ClassVar[bool] = True
     gives_variance: ClassVar[bool] = False
+    # ±inf, |z| > MAX_ABS_OBSERVATION and non-numbers are refused before the window sees them
+    # (NaN = missing), as for the filters (estimators.interface)
+    checks_observations: ClassVar[bool] = True
 
     #: Windows per forward pass in ``predict_series``.
     batch_size: ClassVar[int] = 4096

@@ -67,6 +67,7 @@ class StackingEnsemble(BasePredictor):
     requires_fit: ClassVar[bool] = True
     handles_missing: ClassVar[bool] = True
     gives_variance: ClassVar[bool] = False
+    checks_observations: ClassVar[bool] = True  # refused before any base sees it
 
     def __init__(
         self,

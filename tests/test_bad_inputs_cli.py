@@ -267,3 +267,33 @@ def test_a_dataset_of_short_sessions_still_gets_intervals() -> None:
     )
     rows = [r for r in res.rows if r["object"] == "all"]
     assert rows and all(math.isfinite(r["mse_lo"]) and r["mse_lo"] <= r["mse"] <= r["mse_hi"] for r in rows)
+
+
+def test_an_encoder_refuses_inf_and_huge_observations_and_keeps_its_state() -> None:
+    from estimators.interface import MAX_ABS_OBSERVATION, Series
+    from models import EncoderPredictor, TrainConfig
+
+    t = np.arange(400) / 30.0
+    psi = 0.5 * np.sin(2 * t)
+    s = Series(t=t, z=psi[:, None], psi=psi, streams=("vis",), object="a", name="sine")
+    enc = EncoderPredictor(window=10, lookahead=1, train_config=TrainConfig(epochs=1, progress=False)).fit([s], [s])
+
+    def run(garbage: bool) -> list[float]:
+        enc.reset()
+        out = []
+        for k, z in enumerate(psi[:30]):
+            if garbage and k == 15:
+                for bad in (np.inf, -np.inf, 10 * MAX_ABS_OBSERVATION):
+                    with pytest.raises(ValueError, match="refused"):
+                        enc.step(bad)
+                for bad in ("0.1", None):
+                    with pytest.raises(TypeError):
+                        enc.step(bad)
+            out.append(enc.step(float(z)))
+        return out
+
+    clean, dirty = run(False), run(True)
+    assert np.all(np.isfinite(clean)) and clean == dirty  # a refused value never reached the window
+    bad = Series(t=t, z=np.where(t > 5, np.inf, psi)[:, None], psi=psi, streams=("vis",), object="a", name="bad")
+    with pytest.raises(ValueError, match="bad"):
+        enc.predict_series(bad)
