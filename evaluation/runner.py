@@ -383,7 +383,8 @@ def _run(
                 continue
             where.update(stage=f"fitting {spec.key} at m={m}", done=k)
             k += 1
-            log(f"[{k}/{total}] m={m}: " + (f"{spec.key} (fitted once)" if spec.key in fitted_once else f"fitting {spec.key}"))
+            doing = f"{spec.key} (fitted once)" if spec.key in fitted_once else f"fitting {spec.key}"
+            log(f"[{k}/{total}] m={m}: {doing}")
             train = [s.select(*spec.inputs) for s in streams.train]
             val = [s.select(*spec.inputs) for s in streams.val]
             t0 = time.perf_counter()

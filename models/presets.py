@@ -40,8 +40,9 @@ persistence            1.53    3.50    4.20    4.31
 =====================  ======  ======  ======  ======  ==========
 
 Windows overlap in all but one frame, so a stride of 4 still sees every frame in four windows
-per epoch; it costs some accuracy at m = 3 (the differences between the strided rows are about
-their spread from seed to seed) and halves the time. The filters beat every row at m = 3. Table 1 gives the encoder's schedule; the paper states none
+per epoch. Against stride 2 it costs accuracy at m = 3 on this seed (one seed each: how much of
+the differences between rows is seed-to-seed spread was not measured) and halves the time. The
+filters beat every row at m = 3. Table 1 gives the encoder's schedule; the paper states none
 for its mapping and kinaesthetic networks, so ``paper`` uses Table 1 for them too (expect
 hours on a CPU: 200 epochs of ~17 000 windows in batches of 16).
 """
