@@ -148,6 +148,9 @@ def test_a_damaged_state_is_a_clear_error(tmp_path: Path, damage: str) -> None:
 # -- through the command line: a real SIGINT ----------------------------------------------------
 _DRIVER = """
 import os, signal, sys
+# a process started in the background by a non-interactive shell (make, CI) inherits SIGINT
+# ignored, and Python then installs no handler: restore the one a terminal's Ctrl-C meets
+signal.signal(signal.SIGINT, signal.default_int_handler)
 import models.training as t
 n = {"updates": 0}
 orig = t._ProgressBar.update
