@@ -323,6 +323,13 @@ def _show(results, out: Path, quiet: bool) -> None:
                 f"  step {r['step_us_p50']:8.1f} us  {'in MCS' if key in inc else ''}"
             )
     print(f"wall time {results.wall_s:.1f} s")
+    by_reason: dict[str, list[str]] = {}
+    for sk in results.skipped:  # said even with --quiet: a model missing from the tables is news
+        who = sk["model"] if sk["stream"] == "-" else f"{sk['model']}/{sk['stream']}"
+        by_reason.setdefault(sk["reason"], []).append(who)
+    for reason, who in by_reason.items():
+        more = f" and {len(who) - 6} more" if len(who) > 6 else ""
+        print(f"note: skipped {', '.join(who[:6])}{more}: {reason}", file=sys.stderr)
 
 
 def _fingerprint(command: str, config, **extra) -> dict:

@@ -92,6 +92,8 @@ def test_evaluate_a_single_csv_session(tmp_path: Path, capsys) -> None:
     assert {r["stream"] for r in doc["rows"]} == {"vis"}
     reasons = " ".join(s["reason"] for s in doc["skipped"])
     assert "q_arh" in reasons  # kin and fk streams skipped, with the reason
+    notes = [line for line in capsys.readouterr().err.splitlines() if line.startswith("note: skipped")]
+    assert any("q_arh" in n for n in notes)  # and the terminal says so too, even with --quiet
 
 
 TIMING_KEYS = {"fit_s", "step_us_p50", "step_us_p99", "series_per_s", "wall_s", "simulation_s", "call_us", "compute_ms"}
