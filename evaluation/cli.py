@@ -385,27 +385,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     world = file.world if file is not None and file.world is not None else _world_for(config.preset)
     fp = _fingerprint("run", config, world=json.loads(json.dumps(config_to_dict(world))))
     folder, explicit = _training_folder(args, fp)  # checked before the minute of simulation
-    t0 = time.perf_counter()
-    if progress:
-        print(f"simulating the synthetic dataset ({world.name}) ...", file=sys.stderr)
-    try:
-        ds = simulate_dataset(world, seed=config.seed, progress=progress)
-    except BaseException as exc:
-        if not args.resume and args.checkpoints is None:
-            import shutil
-
-            shutil.rmtree(folder, ignore_errors=True)
-        if isinstance(exc, KeyboardInterrupt):
-            raise KeyboardInterrupt("interrupted while simulating the dataset; nothing was written") from None
-        raise
-    sim_s = time.perf_counter() - t0
 
     def run(folder: Path, resume: bool):
-        return run_benchmark(ds, config, progress=progress, checkpoints=folder, resume=resume)
+        t0 = time.perf_counter()
+        if progress:
+            print(f"simulating the synthetic dataset ({world.name}) ...", file=sys.stderr)
+        try:
+            ds = simulate_dataset(world, seed=config.seed, progress=progress)
+        except KeyboardInterrupt:
+            raise KeyboardInterrupt("interrupted while simulating the dataset; nothing was written") from None
+        sim_s = time.perf_counter() - t0
+        results = run_benchmark(ds, config, progress=progress, checkpoints=folder, resume=resume)
+        results.sections["simulation_s"] = sim_s
+        results.wall_s += sim_s
+        return results
 
     results = _benchmark(args, folder, run)
-    results.sections["simulation_s"] = sim_s
-    results.wall_s += sim_s
     return _finish(results, args, folder, explicit)
 
 

@@ -283,7 +283,9 @@ def run_benchmark(
     try:
         return _run(dataset, config, test_dataset, progress, extra_specs, ckdir, resume, where)
     except KeyboardInterrupt as exc:
-        training = str(exc) if type(exc).__name__ == "TrainingInterrupted" else None
+        from models.resume import TrainingInterrupted
+
+        training = str(exc) if isinstance(exc, TrainingInterrupted) else None
         raise RunInterrupted(where["stage"], where["done"], where["total"], training, ckdir) from None
 
 
@@ -398,7 +400,9 @@ def _run(
                     with _stage(ckdir, f"{spec.key}-m{m}", resume):
                         pred.fit(train, val)
             except ValueError as exc:
-                if type(exc).__name__ == "ResumeError":  # the user's --resume cannot go on: stop
+                from models.resume import ResumeError
+
+                if isinstance(exc, ResumeError):  # the user's --resume cannot go on: stop
                     raise
                 skipped.append({"model": spec.name, "stream": spec.stream, "reason": f"fit failed at m={m}: {exc}"})
                 continue

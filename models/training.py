@@ -380,7 +380,9 @@ def train(
     stopped = False
     state_stem, resume = next_state(label)
     schedule = {k: v for k, v in cfg.to_dict().items() if k not in ("progress", "eval_batch_size")}
-    data_id = fingerprint(data.x, data.y, data.x_val, data.y_val) + f";{data.scaling.value}"
+    data_id = ""  # which data a saved state is for; hashed only when there is a state to save
+    if state_stem is not None:
+        data_id = fingerprint(data.x, data.y, data.x_val, data.y_val) + f";{data.scaling.value}"
     spent = 0.0  # seconds of earlier runs of a resumed training
     saved_epochs = 0  # epochs whose state is on disk
     t0 = time.perf_counter()
