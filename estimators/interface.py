@@ -52,6 +52,7 @@ __all__ = [
     "Predictor",
     "Series",
     "Stream",
+    "aligned_targets",
     "check_observation",
     "check_observations",
     "check_series_values",
@@ -107,6 +108,30 @@ def _scalar(z: object, name: str) -> float:
     if -MAX_ABS_OBSERVATION <= v <= MAX_ABS_OBSERVATION or v != v:
         return v
     raise _refused(name, "observation", z)
+
+
+def aligned_targets(psi: ArrayLike, lookahead: int) -> NDArray[np.float64]:
+    """ψ[n + m] at index n (NaN past the end), shape (N,).
+
+    The target a forecast made at frame n is judged against: the one alignment of the project,
+    used by the scoring rule (``evaluation.scoring``) and by every model that fits on forecasts
+    (``models.StackingEnsemble``).
+
+    Parameters
+    ----------
+    psi : array_like, shape (N,)
+        Reference ψ (rad; NaN = no reference).
+    lookahead : int
+        m ≥ 0, in frames.
+    """
+    psi = np.asarray(psi, dtype=np.float64)
+    m = int(lookahead)
+    if m < 0:
+        raise ValueError(f"lookahead must be >= 0, got {lookahead}")
+    out = np.full_like(psi, np.nan)
+    if m < psi.shape[0]:
+        out[: psi.shape[0] - m] = psi[m:]
+    return out
 
 
 def check_observation(z: object, name: str) -> float:

@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from estimators.interface import aligned_targets  # the one alignment, shared with the models
+
 __all__ = ["aligned_targets", "scored_mask"]
 
 
@@ -49,11 +51,3 @@ def scored_mask(psi: ArrayLike, z: ArrayLike, window: int, lookahead: int) -> ND
     # every stream has had a finite observation at or before n
     seen = np.all(np.maximum.accumulate(np.isfinite(obs), axis=0), axis=1)  # (N,)
     return mask & target_ok & seen
-
-
-def aligned_targets(psi: ArrayLike, lookahead: int) -> NDArray[np.float64]:
-    """ψ[n + m] at index n (NaN past the end), shape (N,)."""
-    psi = np.asarray(psi, dtype=np.float64)
-    out = np.full_like(psi, np.nan)
-    out[: psi.shape[0] - lookahead] = psi[lookahead:]
-    return out

@@ -8,8 +8,10 @@ minimiser that gradient descent approaches, with no learning rate or epochs to c
 Stacking is only honest if the meta-learner sees predictions the bases made on data they were
 not trained on (sktime's rule). ``fit(train, val)`` therefore (1) fits each base on ``train``
 (with ``val`` passed on for early stopping), (2) runs each base over the ``val`` series, and
-(3) fits α, β, … on those validation predictions against the reference ψ. It refuses to fit
-without validation data.
+(3) fits α, β, … on those validation predictions against the reference they forecast: the
+bases' forecasts made at frame n are regressed on ψ[n + m] (``estimators.interface.aligned_targets``,
+the alignment the scoring rule uses), over the frames where the target and every forecast are
+finite. It refuses to fit without validation data.
 
 The ensemble works through the common predictor interface only, so any list of predictors —
 the paper's two encoders, two Kalman filters, an encoder and an IMM — is one line::
@@ -29,7 +31,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from estimators.interface import BasePredictor, Series, Stream
+from estimators.interface import BasePredictor, Series, Stream, aligned_targets
 
 __all__ = ["StackingEnsemble"]
 
@@ -61,7 +63,7 @@ class StackingEnsemble(BasePredictor):
     intercept_ : float
         0.0 unless ``bias``.
     n_fit_ : int
-        Validation frames the weights were fitted on.
+        Validation frames n the weights were fitted on (finite ψ[n + m] and finite forecasts).
     """
 
     requires_fit: ClassVar[bool] = True
@@ -149,15 +151,16 @@ class StackingEnsemble(BasePredictor):
         for s in val:
             if s.psi is None:
                 raise ValueError(f"{self.name}: validation series {s.name!r} has no reference psi")
-            rows.append(self.base_predictions(s))  # (N, k)
-            targets.append(s.psi)
+            rows.append(self.base_predictions(s))  # (N, k): row n holds the forecasts of ψ[n + m]
+            targets.append(aligned_targets(s.psi, self.lookahead))  # (N,): ψ[n + m] at n
         P = np.concatenate(rows)  # (N, k)
         y = np.concatenate(targets)  # (N,)
         ok = np.isfinite(y) & np.all(np.isfinite(P), axis=1)
         if ok.sum() < P.shape[1] + int(self.bias):
             raise ValueError(
-                f"{self.name}: only {int(ok.sum())} validation frames have a finite reference and"
-                f" finite predictions from every base; need at least {P.shape[1] + int(self.bias)}"
+                f"{self.name}: only {int(ok.sum())} validation frames n have a finite reference"
+                f" ψ[n + {self.lookahead}] and finite forecasts from every base;"
+                f" need at least {P.shape[1] + int(self.bias)}"
             )
         A = P[ok]
         if self.bias:
