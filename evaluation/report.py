@@ -255,6 +255,16 @@ def _figures(results: Results) -> dict[str, bytes]:
 
 
 # -- tables ------------------------------------------------------------------------------------
+def _ensemble_lines(results: Results) -> list[str]:
+    """One line per stacking ensemble and m: its weight on each base, and how many frames fixed them."""
+    lines = []
+    for m, by_key in sorted(results.sections.get("ensembles", {}).items(), key=lambda kv: int(kv[0])):
+        for key, e in by_key.items():
+            w = ", ".join(f"{name} {v:.3f}" for name, v in e["weights"].items())
+            lines.append(f"{key} at m = {m}: {w} ({e['n_fit']} validation frames)")
+    return lines
+
+
 def _paper_table(results: Results) -> list[dict[str, str]]:
     m = 1 if "1" in results.statistics else None
     out = []
@@ -345,6 +355,9 @@ def _markdown(ctx: dict[str, Any]) -> str:
         row(r["label"], r["ours_model"], r["paper_mse"], r["ours_mse"], r["paper_mae"], r["ours_mae"])
         for r in ctx["paper"]
     ]
+    if ctx["ensembles"]:
+        L += ["", "Stacking weights (least squares on the bases' validation forecasts made at n against ψ[n + m]):", ""]
+        L += [f"- {_md(e)}" for e in ctx["ensembles"]]
     for block in ctx["tables"]:
         L += [
             "",
@@ -432,6 +445,7 @@ def _context(results: Results, figs: dict[str, bytes]) -> dict[str, Any]:
         "summary": summary,
         "verdict": verdict(results),
         "paper": _paper_table(results),
+        "ensembles": _ensemble_lines(results),
         "tables": tables,
         "per_object": per_object,
         "per_object_m": m0,

@@ -371,6 +371,7 @@ def _run(
     statistics: dict[str, Any] = {}
     errors_at: dict[int, dict[str, NDArray[np.float64]]] = {}
     traces: dict[str, Any] = {}
+    ensembles: dict[str, dict[str, Any]] = {}  # m -> ensemble key -> its fitted weights
     plan = [(m, spec) for m in lookaheads for spec in runnable if spec.family is not Family.LEARNED or m in learned_m]
     total = len(plan)
     where["total"] = total
@@ -414,6 +415,9 @@ def _run(
                 if spec.fit_once:
                     fitted_once[spec.key] = (pred, fit_s)
             context["fitted"][(spec.key, m)] = pred
+            if getattr(pred, "coef_", None) is not None and callable(getattr(pred, "weights", None)):
+                # a stacking ensemble: the weights it fitted, for the report to show
+                ensembles.setdefault(str(m), {})[spec.key] = {"weights": pred.weights(), "n_fit": int(pred.n_fit_)}
             e_all, var_all, by_obj = [], [], {}
             ok = True
             for s, mask in zip(streams.test, masks[m]):
@@ -463,6 +467,7 @@ def _run(
         "pca": _glove_pca(dataset),
         "mapping": mapping,
         "learned_lookaheads": sorted(learned_m & set(lookaheads)),
+        "ensembles": ensembles or None,
     }
     results = Results(
         config=asdict(config) | {"lookaheads_run": list(lookaheads)},
