@@ -201,12 +201,100 @@ def test_wrong_dtypes_not_covered_elsewhere(tmp_path: Path, dtype: Any, key: str
     assert_dataset_error(err, path, key)
 
 
+PICKLE_REFUSED = "is a pickled (object) array; refused: sessions load without pickle"
+
+
+def message_of(err: pytest.ExceptionInfo, path: Path) -> str:
+    """The error's message without the file's path (pytest names ``tmp_path`` after the test, so
+    a word of the test's name is in every path)."""
+    text = str(err.value)
+    assert text.startswith(f"{path}: ")
+    return text.removeprefix(f"{path}: ")
+
+
 def test_a_pickled_extra_array_is_refused_by_its_name(tmp_path: Path) -> None:
     path = tmp_path / "x.npz"
     np.savez(path, t=np.arange(3.0), psi=np.zeros(3), notes=np.array([{"run": "os.system"}], dtype=object))
-    with pytest.raises(DatasetError, match="pickle") as err:
+    with pytest.raises(DatasetError) as err:
         Session.from_npz(path)
     assert_dataset_error(err, path, "notes")
+    assert message_of(err, path) == f"notes: {PICKLE_REFUSED}"
+
+
+def pickled_npy_whose_size_matches_its_header() -> bytes:
+    """``np.save`` of an object array (pickled) whose pickle is exactly as long as the header's
+    shape and dtype declare (8 bytes per element), so the check of the stored size passes it.
+
+    The pickle's length grows by about 2 bytes per small integer and the declared size by 8, so
+    some length n (and some padding string) makes them equal; found by trying, and checked.
+    """
+    for n in range(2, 200):
+        for pad in range(8):
+            a = np.array(["x" * pad] + list(range(n - 1)), dtype=object)  # (n,) object
+            buf = io.BytesIO()
+            np.save(buf, a, allow_pickle=True)
+            data = buf.getvalue()
+            fh = io.BytesIO(data)
+            assert np.lib.format.read_magic(fh) == (1, 0)
+            shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+            if dtype.hasobject and len(data) - fh.tell() == shape[0] * dtype.itemsize:
+                return data
+    raise AssertionError("no object array found whose pickle has the declared size")
+
+
+def test_a_pickled_array_of_the_declared_size_is_refused_for_its_dtype(tmp_path: Path) -> None:
+    # the stored size is what the header declares, so only the dtype can refuse it; let through,
+    # it would be unpickled and kept in Session.extra (an unknown key)
+    members = {**GOOD_MEMBERS, "notes.npy": pickled_npy_whose_size_matches_its_header()}
+    path = write_zip(tmp_path / "x.npz", members)
+    with pytest.raises(DatasetError) as err:
+        Session.from_npz(path)
+    assert_dataset_error(err, path, "notes")
+    assert message_of(err, path) == f"notes: {PICKLE_REFUSED}"
+
+
+UNPICKLED: list[str] = []
+
+
+def _record(what: str) -> str:
+    UNPICKLED.append(what)
+    return what
+
+
+class _Tracer:
+    """Unpickling it calls ``_record``: a stand-in for the code a hostile pickle would run."""
+
+    def __reduce__(self) -> tuple[Callable[[str], str], tuple[str]]:
+        return _record, ("unpickled",)
+
+
+def test_a_pickled_array_is_not_unpickled_even_past_the_header_check(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the second line of defence: the header check is made to see 1-byte integers of exactly the
+    # stored size, so only reading the data with allow_pickle=False stands between the file and
+    # running its pickle
+    a = np.array([_Tracer()], dtype=object)
+    buf = io.BytesIO()
+    np.save(buf, a, allow_pickle=True)
+    members = {**GOOD_MEMBERS, "notes.npy": buf.getvalue()}
+    path = write_zip(tmp_path / "x.npz", members)
+    real = np.lib.format.read_array_header_1_0
+
+    def blind(fh: Any, *args: Any, **kwargs: Any) -> tuple[tuple[int, ...], bool, np.dtype]:
+        shape, fortran, dtype = real(fh, *args, **kwargs)
+        if not dtype.hasobject:
+            return shape, fortran, dtype
+        return (len(buf.getvalue()) - fh.tell(),), fortran, np.dtype("u1")
+
+    monkeypatch.setattr(np.lib.format, "read_array_header_1_0", blind)
+    UNPICKLED.clear()
+    with pytest.raises(DatasetError) as err:
+        Session.from_npz(path)
+    assert UNPICKLED == []  # nothing of the file ran
+    assert_dataset_error(err, path, "notes")
+    message = message_of(err, path)
+    assert message.startswith("notes: cannot be read as an array") and "allow_pickle=False" in message
 
 
 def valid_npz(compressed: bool) -> bytes:

@@ -193,9 +193,12 @@ def test_bad_npz_names_file_and_field(tmp_path: Path, arrays, field, words) -> N
 def test_pickled_array_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "p.npz"
     np.savez(path, t=np.arange(3.0), psi=np.array([0.0, 1.0, {"x": 1}], dtype=object))
-    with pytest.raises(DatasetError, match="pickle") as err:
+    with pytest.raises(DatasetError) as err:
         Session.from_npz(path)
-    assert err.value.field == "psi"
+    assert err.value.file == str(path) and err.value.field == "psi"
+    # the message without the path (pytest names tmp_path after the test, "pickle" included)
+    message = str(err.value).removeprefix(f"{path}: ")
+    assert message == "psi: is a pickled (object) array; refused: sessions load without pickle"
 
 
 def test_huge_header_is_refused_before_allocating(tmp_path: Path) -> None:
