@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from estimators import Series
 from models import (
@@ -28,7 +29,7 @@ from models import (
 )
 from models.checkpoint import FORMAT, checkpoint_paths
 from models.kin import KinMLP
-from models.training import ScalingMode, _ProgressBar
+from models.training import ADAM_EPS, ScalingMode, _ProgressBar
 
 torch.set_num_threads(1)
 
@@ -126,17 +127,50 @@ def test_early_stopping_without_validation_warns_and_runs_all_epochs():
     assert kin.train_result_.epochs_run == FAST.epochs
 
 
-def test_gradient_clipping_bounds_the_first_step():
-    q, psi = kin_data(64)
-    data = TrainData(q, psi[:, None])
-    before = KinMLP(KinConfig((8,)), torch.Generator().manual_seed(0))
-    sd0 = {k: v.clone() for k, v in before.state_dict().items()}
-    cfg = TrainConfig(epochs=1, batch_size=64, lr=1.0, grad_clip=1e-6, threads=1, progress=False)
-    train(before, data, cfg)
-    # Adam's first step is ±lr per weight whatever the gradient's size; clipping to 1e-6 must
-    # still give finite weights and the same step sign pattern — and no NaN from a huge norm
-    assert all(torch.isfinite(v).all() for v in before.state_dict().values())
-    assert any(not torch.equal(v, sd0[k]) for k, v in before.state_dict().items())
+class _Gain(nn.Module):
+    """ŷ = w·x with one weight w: a model whose Adam steps can be followed by hand."""
+
+    def __init__(self, w0: float) -> None:
+        super().__init__()
+        self.w = nn.Parameter(torch.tensor([w0]))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.w  # (B, 1)
+
+
+def _adam_by_hand(x, y, w, steps, lr, clip):
+    """w after ``steps`` full-batch Adam steps on mean((w·x − y)²), the gradient clipped to
+    norm ``clip`` first as torch's ``clip_grad_norm_`` does (× clip / (|g| + 1e-6), at most 1)."""
+    b1, b2 = 0.9, 0.999  # Adam's defaults; ε is Keras' (ADAM_EPS)
+    m = v = 0.0
+    for t in range(1, steps + 1):
+        g = 2.0 * np.mean(x * (w * x - y))  # dL/dw
+        if clip is not None:
+            g *= min(1.0, clip / (abs(g) + 1e-6))
+        m = b1 * m + (1 - b1) * g
+        v = b2 * v + (1 - b2) * g * g
+        w -= lr * (m / (1 - b1**t)) / (np.sqrt(v / (1 - b2**t)) + ADAM_EPS)
+    return w
+
+
+def test_gradient_clipping_changes_adams_steps_as_computed_by_hand():
+    # Adam divides by the root of its running mean of squared gradients (β2 = 0.999: a long
+    # memory), so it ignores a constant scale of the gradient but not clipping, which changes the
+    # gradients' sizes relative to each other. Unclipped, the large gradients far from the optimum
+    # w = 1 stay in that mean while the gradient shrinks, so the steps shrink; clipped to a norm
+    # below every gradient's, each gradient has norm c and each step is lr·c/(c + ε) ≈ lr.
+    x = np.array([0.0, 0.5, 1.0])  # already in [0, 1]: min-max scaling leaves x and y as they are
+    y = x.copy()
+    w0, steps, lr, clip = -3.0, 15, 0.2, 0.05
+    learned = {}
+    for c in (None, clip):
+        net = _Gain(w0)
+        cfg = TrainConfig(epochs=steps, batch_size=3, lr=lr, grad_clip=c, threads=1, progress=False)
+        train(net, TrainData(x[:, None], y[:, None]), cfg)  # one full batch per epoch: one step
+        learned[c] = net.w.item()
+        assert learned[c] == pytest.approx(_adam_by_hand(x, y, w0, steps, lr, c), abs=1e-6)
+    assert learned[clip] == pytest.approx(w0 + steps * lr, abs=1e-4)  # 15 steps of lr
+    assert learned[None] < learned[clip] - 0.15  # unclipped: shorter steps, not as far
 
 
 def test_threads_are_restored_and_cuda_is_refused_clearly():
