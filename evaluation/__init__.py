@@ -3,6 +3,8 @@
 >>> from evaluation import load_dataset, Session, split_sessions
 """
 
+import importlib
+
 from evaluation.dataset import (
     Dataset,
     DatasetError,
@@ -15,6 +17,7 @@ from evaluation.dataset import (
 from evaluation.splits import Split, SplitIndices, SplitMode, chronological_split, split_sessions
 
 __all__ = [
+    "TIMING_FIELDS",
     "Dataset",
     "DatasetError",
     "DatasetWarning",
@@ -27,4 +30,15 @@ __all__ = [
     "load_session",
     "save_dataset",
     "split_sessions",
+    "without_timing",
 ]
+
+# Read from evaluation.runner on first use: importing the runner imports every estimator, which
+# ``import evaluation`` (and ``teleop-intent --help``) should not pay for.
+_FROM_RUNNER = ("TIMING_FIELDS", "without_timing")
+
+
+def __getattr__(name: str) -> object:
+    if name in _FROM_RUNNER:
+        return getattr(importlib.import_module("evaluation.runner"), name)
+    raise AttributeError(f"module 'evaluation' has no attribute {name!r}")

@@ -18,7 +18,7 @@ import re
 import sys
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,7 +35,15 @@ from evaluation.splits import Split, SplitMode, split_sessions, train_val_split
 from evaluation.streams import StreamSet, build_streams
 from evaluation.timing import machine_info, time_predictor
 
-__all__ = ["RESULTS_VERSION", "Results", "RunConfig", "RunInterrupted", "run_benchmark"]
+__all__ = [
+    "RESULTS_VERSION",
+    "TIMING_FIELDS",
+    "Results",
+    "RunConfig",
+    "RunInterrupted",
+    "run_benchmark",
+    "without_timing",
+]
 
 #: Version of the ``results.json`` layout.
 RESULTS_VERSION = "1"
@@ -188,6 +196,47 @@ ROW_FIELDS = (
     "rmse_deg", "n", "skill", "mse_lo", "mse_hi", "coverage95", "fit_s", "step_us_p50",
     "step_us_p99", "series_per_s", "params",
 )  # fmt: skip
+
+#: Keys of ``results.json`` that hold wall-clock measurements, wherever they appear: fit times
+#: (s), step latencies (µs) and throughput of the models, the mapping models' time per call (µs),
+#: the compute a step adds to a delay (ms), the simulation's and the whole run's time (s). They
+#: change from run to run; nothing else does for the same seed and preset on the same machine.
+#: ``machine`` (CPU, cores, versions) is not timing: it is kept, and it differs between machines.
+TIMING_FIELDS = frozenset(
+    {"fit_s", "step_us_p50", "step_us_p99", "series_per_s", "call_us", "compute_ms", "simulation_s", "wall_s"}
+)
+
+
+def without_timing(doc: Mapping[str, Any]) -> dict[str, Any]:
+    """A ``results.json`` document without its timing fields, for comparing two runs.
+
+    Parameters
+    ----------
+    doc : mapping
+        A ``results.json`` document (``json.load`` of the file, or ``Results.to_dict()``).
+
+    Returns
+    -------
+    dict
+        A new document: every key of ``TIMING_FIELDS`` removed at every depth (in objects nested
+        in objects and lists), everything else as it was; ``doc`` is left unchanged.
+
+    Examples
+    --------
+    >>> without_timing({"rows": [{"model": "IMM", "mse": 1e-4, "fit_s": 0.3}], "wall_s": 12.0})
+    {'rows': [{'model': 'IMM', 'mse': 0.0001}]}
+    """
+    if not isinstance(doc, Mapping):
+        raise TypeError(f"without_timing needs a results.json document (a mapping), got {type(doc).__name__}")
+    return _drop_timing(doc)
+
+
+def _drop_timing(obj: Any) -> Any:
+    if isinstance(obj, Mapping):
+        return {k: _drop_timing(v) for k, v in obj.items() if k not in TIMING_FIELDS}
+    if isinstance(obj, (list, tuple)):
+        return [_drop_timing(v) for v in obj]
+    return copy.deepcopy(obj)  # a leaf: a JSON value, or an array of Results.to_dict()
 
 
 class _Progress:

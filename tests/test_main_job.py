@@ -3,15 +3,39 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from evaluation import Session
+from evaluation import TIMING_FIELDS, Session, without_timing
 from evaluation.cli import main
 
-SCHEMA = Path(__file__).resolve().parents[1] / "evaluation" / "results.schema.json"
+ROOT = Path(__file__).resolve().parents[1]
+SCHEMA = ROOT / "evaluation" / "results.schema.json"
+
+
+def run_in_subprocess(out: Path, args: list[str], hash_seed: str = "1") -> dict:
+    """``teleop-intent run ARGS`` in a process of its own, on this checkout's code; its results.json."""
+    env = {**os.environ, "PYTHONHASHSEED": hash_seed, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run(
+        [sys.executable, "-m", "evaluation", "run", *args, "--quiet", "--out", str(out)],
+        capture_output=True, text=True, env=env, cwd=ROOT, timeout=900,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    return json.loads((out / "results.json").read_text(encoding="utf-8"))
+
+
+def json_keys(obj) -> set[str]:
+    """Every key of every object nested in ``obj``."""
+    if isinstance(obj, dict):
+        return set(obj).union(*(json_keys(v) for v in obj.values()))
+    if isinstance(obj, list):
+        return set().union(*(json_keys(v) for v in obj))
+    return set()
 
 
 @pytest.fixture(scope="module")
@@ -96,21 +120,17 @@ def test_evaluate_a_single_csv_session(tmp_path: Path, capsys) -> None:
     assert any("q_arh" in n for n in notes)  # and the terminal says so too, even with --quiet
 
 
-TIMING_KEYS = {"fit_s", "step_us_p50", "step_us_p99", "series_per_s", "wall_s", "simulation_s", "call_us", "compute_ms"}
-
-
-def _without_timing(obj):
-    if isinstance(obj, dict):
-        return {k: _without_timing(v) for k, v in obj.items() if k not in TIMING_KEYS}
-    if isinstance(obj, list):
-        return [_without_timing(v) for v in obj]
-    return obj
-
-
-def test_same_seed_and_preset_give_the_same_results_but_timing(quick_report: Path, tmp_path: Path) -> None:
-    again = tmp_path / "again"
-    assert main(["run", "--preset", "quick", "--out", str(again), "--quiet"]) == 0
-    a = json.loads((quick_report / "results.json").read_text())
-    b = json.loads((again / "results.json").read_text())
-    assert _without_timing(a) == _without_timing(b)
-    assert a["rows"][0]["step_us_p50"] is not None  # the timing fields are there, just not compared
+def test_same_seed_and_preset_give_the_same_results_in_another_process(quick_report: Path, tmp_path: Path) -> None:
+    """The same quick run in a process of its own (another PYTHONHASHSEED than this one's) writes
+    the same results.json, byte for byte once ``without_timing`` has removed the wall-clock
+    measurements; another seed writes other errors."""
+    a = json.loads((quick_report / "results.json").read_text(encoding="utf-8"))
+    b = run_in_subprocess(tmp_path / "b", ["--preset", "quick"], hash_seed="2")
+    assert TIMING_FIELDS <= json_keys(a)  # every timing field is there (none is a stale name) …
+    assert a["rows"][0]["step_us_p50"] > 0
+    assert json.dumps(without_timing(a), sort_keys=True) == json.dumps(without_timing(b), sort_keys=True)
+    assert a["machine"] == b["machine"]  # … and all the rest is identical
+    c = run_in_subprocess(tmp_path / "c", ["--preset", "quick", "--seed", "1", "--models", "Persistence/vis"])
+    mse_a = {(r["object"], r["lookahead"]): r["mse"] for r in a["rows"] if r["model"] == "Persistence" and r["stream"] == "vis"}
+    mse_c = {(r["object"], r["lookahead"]): r["mse"] for r in c["rows"]}
+    assert c["config"]["seed"] == 1 and mse_c.keys() == mse_a.keys() and mse_c != mse_a  # another world

@@ -15,6 +15,7 @@ import pytest
 import torch
 from torch import nn
 
+from evaluation import without_timing
 from models import training
 from models.resume import ResumeError, TrainingInterrupted, checkpointing, state_files
 from models.training import TrainConfig, TrainData, train
@@ -172,15 +173,6 @@ def _cli(args: list[str], interrupt_at: int = 0) -> subprocess.CompletedProcess:
     )
 
 
-def _without_timing(doc):
-    drop = {"fit_s", "step_us_p50", "step_us_p99", "series_per_s", "wall_s", "machine", "simulation_s", "compute_ms"}
-    if isinstance(doc, dict):
-        return {k: _without_timing(v) for k, v in doc.items() if k not in drop}
-    if isinstance(doc, list):
-        return [_without_timing(v) for v in doc]
-    return doc
-
-
 @pytest.mark.slow
 def test_sigint_mid_training_then_resume_gives_the_uninterrupted_results(tmp_path: Path) -> None:
     from evaluation.dataset import save_dataset
@@ -216,5 +208,5 @@ def test_sigint_mid_training_then_resume_gives_the_uninterrupted_results(tmp_pat
     assert done.returncode == 0, done.stderr
     a = json.loads((tmp_path / "ref" / "results.json").read_text())
     b = json.loads((out / "results.json").read_text())
-    assert _without_timing(a) == _without_timing(b)
+    assert without_timing(a) == without_timing(b)
     assert not folder.exists()
