@@ -11,6 +11,11 @@ reference), exact for a diagonal R. That this equals the joint two-row update is
 filterpy's joint ``KalmanFilter.update`` where S is well conditioned, and against an 80-bit joint
 update after a long gap, where S = [[P00 + r1, P00], [P00, P00 + r2]] has a condition number
 ~10^6 and filterpy's joint inverse loses digits (~5e-9).
+
+Both backends take F, Q and M from ``estimators._models``, so their agreement says nothing about
+those matrices: the joint-update references here build F and Q themselves from each model's
+generator, and tests/test_filter_references.py checks the matrices, the m-step forecasts and the
+IMM against references of their own.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import pytest
 from filterpy.kalman import KalmanFilter
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.linalg import expm
 
 from estimators import (
     Backend,
@@ -33,10 +39,40 @@ from estimators import (
     MotionModel,
     Series,
 )
-from estimators._models import DEFAULT_Q, process_noise, transition_matrix
 
 DT = 1.0 / 30.0
 TOL = 1e-9
+#: The process-noise intensity of each model that the tests scale (units in estimators._models).
+Q_UNIT = {MotionModel.HOLD: 9e-6, MotionModel.CV: 25.0, MotionModel.CA: 1.0}
+_DIM = {MotionModel.HOLD: 1, MotionModel.CV: 2, MotionModel.CA: 3}
+
+
+# The references below build F and Q themselves, from each model's continuous-time statement (as
+# tests/test_filter_references.py derives and checks them), not with the functions under test.
+def reference_F(model: MotionModel, dt: float) -> np.ndarray:
+    """F = blockdiag(expm(A_d dt), 0): the model's d entries of [ψ, ψ̇, ψ̈] move by the shift
+    generator A_d (ψ' = ψ̇, ψ̇' = ψ̈), the others reset to 0. Shape (3, 3)."""
+    d = _DIM[model]
+    F = np.zeros((3, 3))
+    F[:d, :d] = expm(np.eye(d, k=1) * dt)
+    return F
+
+
+def reference_Q(model: MotionModel, dt: float, q: float) -> np.ndarray:
+    """Q = q Γ Γᵀ, shape (3, 3). Γ: HOLD e₀ (a random walk on ψ); CV ∫₀^dt expm(A₂ s) e₁ ds (an
+    acceleration held over the frame; Van Loan: the top-right column of expm([[A₂, e₁], [0, 0]] dt));
+    CA expm(A₃ dt) e₂ (the frame's increment of ψ̈, carried through the frame)."""
+    g = np.zeros(3)
+    if model is MotionModel.HOLD:
+        g[0] = 1.0
+    elif model is MotionModel.CV:
+        block = np.zeros((3, 3))
+        block[:2, :2] = np.eye(2, k=1)
+        block[1, 2] = 1.0
+        g[:2] = expm(block * dt)[:2, 2]
+    else:
+        g[:] = expm(np.eye(3, k=1) * dt)[:, 2]
+    return q * np.outer(g, g)
 
 
 def series(
@@ -68,10 +104,10 @@ def series(
 def make(kind: str, m: int, backend: Backend, q: float, r: float, p_stay: float, dt: float):
     if kind in ("KalmanCV", "KalmanCA", "KalmanHOLD", "KalmanFusionCV", "KalmanFusionCA"):
         model = MotionModel[kind.removeprefix("KalmanFusion").removeprefix("Kalman")]
-        cfg = KalmanConfig(dt=dt, q=DEFAULT_Q[model] * q, r=r)
+        cfg = KalmanConfig(dt=dt, q=Q_UNIT[model] * q, r=r)
         cls = KalmanFusion if "Fusion" in kind else KalmanPredictor
         return cls(model, lookahead=m, backend=backend, config=cfg)
-    cfg = IMMConfig(dt=dt, q=(9e-6 * q, 25.0 * q, 1.0 * q), r=r, p_stay=p_stay)
+    cfg = IMMConfig(dt=dt, q=tuple(Q_UNIT[mode] * q for mode in IMMConfig().modes), r=r, p_stay=p_stay)
     cls = IMMFusion if kind == "IMMFusion" else IMMPredictor
     return cls(lookahead=m, backend=backend, config=cfg)
 
@@ -143,7 +179,7 @@ def test_fast_equals_filterpy_on_a_long_run(kind: str) -> None:
 
 
 def _q(model: MotionModel) -> float:
-    return DEFAULT_Q[model]
+    return Q_UNIT[model]
 
 
 def _extended_precision_kalman(
@@ -151,8 +187,8 @@ def _extended_precision_kalman(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Filtered ψ and ψ̂[n+m] of a Kalman filter with the joint update, in 80-bit long double."""
     L = np.longdouble
-    F = transition_matrix(model, DT).astype(L)
-    Q = process_noise(model, DT, q).astype(L)
+    F = reference_F(model, DT).astype(L)
+    Q = reference_Q(model, DT, q).astype(L)
     x = np.zeros(3, dtype=L)
     P = np.diag(np.asarray(KalmanConfig().p0, dtype=L))
     Fm = np.linalg.matrix_power(F.astype(np.float64), m).astype(L)
@@ -183,10 +219,10 @@ def _extended_precision_kalman(
 
 def _joint_filterpy(model: MotionModel, s: Series, q: float, r: float, m: int = 0) -> np.ndarray:
     """ψ̂[n+m] of filterpy's KalmanFilter with the joint two-row update (forecast by F^m)."""
-    Fm = np.linalg.matrix_power(transition_matrix(model, DT), m)
+    Fm = np.linalg.matrix_power(reference_F(model, DT), m)
     kf = KalmanFilter(dim_x=3, dim_z=2)
-    kf.F = transition_matrix(model, DT)
-    kf.Q = process_noise(model, DT, q)
+    kf.F = reference_F(model, DT)
+    kf.Q = reference_Q(model, DT, q)
     kf.H = np.array([[1.0, 0, 0], [1.0, 0, 0]])
     kf.R = np.eye(2) * r
     kf.x = np.zeros((3, 1))
