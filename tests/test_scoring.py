@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from evaluation.scoring import aligned_targets, scored_mask
 
@@ -38,3 +40,35 @@ def test_bad_arguments() -> None:
         scored_mask(np.zeros(4), np.zeros(3), 1, 0)
     with pytest.raises(ValueError, match="window"):
         scored_mask(np.zeros(4), np.zeros(4), 0, 0)
+
+
+@pytest.mark.parametrize("window", [1, 2, 5, 20])
+@pytest.mark.parametrize("lookahead", [0, 1, 3])
+def test_first_scored_frame_is_window_minus_1(window: int, lookahead: int) -> None:
+    # every stream seen from frame 0, every reference finite: exactly n = W - 1 ... N - 1 - m
+    rng = np.random.default_rng(10 * window + lookahead)
+    n = 40
+    got = scored_mask(rng.normal(size=n), rng.normal(size=(n, 2)), window, lookahead)
+    np.testing.assert_array_equal(np.flatnonzero(got), np.arange(window - 1, n - lookahead))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 60),
+    window=st.integers(1, 25),
+    lookahead=st.integers(0, 12),
+    k=st.integers(1, 3),
+    p_nan=st.floats(0.0, 0.9),
+)
+def test_scored_mask_follows_the_rule_word_for_word(seed, n, window, lookahead, k, p_nan) -> None:
+    rng = np.random.default_rng(seed)
+    psi = np.where(rng.random(n) < p_nan / 2, np.nan, rng.normal(size=n))
+    z = np.where(rng.random((n, k)) < p_nan, np.nan, rng.normal(size=(n, k)))
+    want = [
+        window - 1 <= i <= n - 1 - lookahead
+        and np.isfinite(psi[i + lookahead])
+        and all(np.isfinite(z[: i + 1, c]).any() for c in range(k))
+        for i in range(n)
+    ]
+    np.testing.assert_array_equal(scored_mask(psi, z, window, lookahead), want)

@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from evaluation import Session, SplitMode, chronological_split, split_sessions
+from evaluation.splits import train_val_split
 from models import sliding_windows
 
 
@@ -75,3 +76,24 @@ def test_split_by_session_stratifies_by_object_and_never_shares_a_session() -> N
 def test_bad_fractions(fractions) -> None:
     with pytest.raises(ValueError, match="fractions"):
         chronological_split(1000, fractions)
+
+
+@pytest.mark.parametrize(("n", "window", "lookahead"), [(600, 25, 5), (1000, 20, 10), (333, 10, 1)])
+def test_train_val_split_leaves_window_plus_lookahead_frames_out(n: int, window: int, lookahead: int) -> None:
+    gap = window + lookahead
+    (tr,), (va,) = train_val_split([session(n)], window=window, lookahead=lookahead)
+    # psi = frame number: the last 10 % of the n - gap frames after the gap are validation
+    n_val = (n - gap) // 10
+    np.testing.assert_array_equal(tr.psi, np.arange(0, n - gap - n_val))
+    np.testing.assert_array_equal(va.psi, np.arange(n - n_val, n))
+    assert va.psi[0] - tr.psi[-1] - 1 == gap
+
+
+def test_split_by_session_keeps_sessions_whole_with_no_gap() -> None:
+    ss = [session(100 + i, f"s{i}") for i in range(6)]
+    sp = split_sessions(ss, SplitMode.SESSION, window=25, lookahead=5, seed=1)
+    assert sp.gap == 0
+    parts = [s for part in (sp.train, sp.val, sp.test) for s in part]
+    assert sorted(s.name for s in parts) == sorted(s.name for s in ss)
+    for s in parts:
+        np.testing.assert_array_equal(s.psi, np.arange(len(s)))
