@@ -4,7 +4,8 @@ Three Kalman filters over one shared state [ψ, ψ̇, ψ̈] (``_models``), one p
 turns the object: HOLD (near-constant position), CV (a steady rotation), CA (starting or stopping
 one). A Markov chain switches between them with ``M[i, j]`` = P(mode i at n−1 → mode j at n);
 rows sum to 1 (asserted). This is the convention of filterpy's ``IMMEstimator`` *code*
-(c̄ = μ M), whose docstring states the transpose; tests/test_estimators_imm.py shows which.
+(c̄ = μ M), whose docstring states the transpose; tests/test_estimators.py and
+tests/test_filter_references.py (a plain IMM written apart from this one) pin it.
 
 One frame n is the IMM cycle of Bar-Shalom, Li & Kirubarajan (2001, §11.6.6):
 
