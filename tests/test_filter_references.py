@@ -574,3 +574,37 @@ def test_kalman_fusion_first_frame_by_hand(backend: Backend) -> None:
                             config=KalmanConfig(dt=dt, q=q, r=tuple(r), p0=tuple(p0)))  # fmt: skip
         tr: FilterTrace = pred.trace(Series(t=[0.0], z=row[None, :], streams=("vis", "kin")))
         assert_close([tr.nis[0], tr.log_likelihood[0]], want[name], name, rtol=1e-12, atol=1e-12)
+
+
+# == 4. filterpy's own IMM, built here =============================================================
+@pytest.mark.parametrize("backend", list(Backend))
+def test_imm_equals_filterpy_imm_estimator_built_from_the_reference_matrices(backend: Backend) -> None:
+    """filterpy's ``IMMEstimator`` over ``KalmanFilter`` modes whose F, Q and chain M are the
+    reference ones of this file (none taken from the project): after every frame its mode
+    probabilities and combined state equal the project's IMM. filterpy has no branch for a
+    missing measurement, so the series has none (the plain IMM above covers gaps)."""
+    from filterpy.kalman import IMMEstimator, KalmanFilter
+
+    modes = (MotionModel.HOLD, MotionModel.CV, MotionModel.CA)
+    q, r, p0, dt = (1e-5, 30.0, 2.0), 5e-4, (1.0, 4.0, 50.0), 1.0 / 30.0
+    M = random_transition(np.random.default_rng(4), 3)  # asymmetric: its transpose gives other μ
+    cfg = IMMConfig(modes=modes, q=q, r=r, transition=tuple(tuple(row) for row in M), dt=dt, p0=p0)
+    s = random_series(5, 300, 1, dt, 0.02, 0.0, 0)
+    filters = []
+    for mode, qj in zip(modes, q):
+        kf = KalmanFilter(dim_x=3, dim_z=1)
+        kf.F, kf.Q = ref_F(mode, dt), ref_Q(mode, dt, qj)
+        kf.H, kf.R = np.array([[1.0, 0.0, 0.0]]), np.array([[r]])
+        kf.x, kf.P = np.zeros((3, 1)), np.diag(p0)
+        filters.append(kf)
+    imm = IMMEstimator(filters, np.full(3, 1.0 / 3.0), M)  # filterpy's code: c̄ = μ M, M[i, j] = P(i → j)
+    pred = IMMPredictor(lookahead=1, backend=backend, config=cfg)
+    pred.reset()
+    for n, z in enumerate(s.z[:, 0]):
+        imm.predict()
+        imm.update(np.array([[z]]))
+        pred.step(z)
+        # 1e-9: the two differ in the order of floating-point operations only (1e-12 seen)
+        np.testing.assert_allclose(pred.mode_probabilities, imm.mu, rtol=0, atol=1e-9, err_msg=f"frame {n}")
+        np.testing.assert_allclose(pred.x, imm.x[:, 0], rtol=1e-9, atol=1e-9, err_msg=f"frame {n}")
+        np.testing.assert_allclose(pred.P, imm.P, rtol=1e-9, atol=1e-9, err_msg=f"frame {n}")
