@@ -10,6 +10,7 @@ import pytest
 
 from evaluation import without_timing
 
+
 def test_without_timing_removes_the_timing_keys_at_every_depth_and_copies() -> None:
     doc = {
         "config": {"seed": 0, "models": ["IMM"]},

@@ -85,7 +85,7 @@ def embed(block: np.ndarray) -> np.ndarray:
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _ref_f(model: MotionModel, dt: float) -> np.ndarray:
     # F = blockdiag(expm(A_d dt), 0)
     return embed(expm(generator(DIM[model]) * dt))
@@ -96,7 +96,7 @@ def ref_F(model: MotionModel, dt: float) -> np.ndarray:
     return _ref_f(model, float(dt)).copy()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _ref_gamma(model: MotionModel, dt: float) -> np.ndarray:
     d = DIM[model]
     A = generator(d)

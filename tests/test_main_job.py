@@ -131,6 +131,7 @@ def test_same_seed_and_preset_give_the_same_results_in_another_process(quick_rep
     assert json.dumps(without_timing(a), sort_keys=True) == json.dumps(without_timing(b), sort_keys=True)
     assert a["machine"] == b["machine"]  # … and all the rest is identical
     c = run_in_subprocess(tmp_path / "c", ["--preset", "quick", "--seed", "1", "--models", "Persistence/vis"])
-    mse_a = {(r["object"], r["lookahead"]): r["mse"] for r in a["rows"] if r["model"] == "Persistence" and r["stream"] == "vis"}
+    pers = [r for r in a["rows"] if r["model"] == "Persistence" and r["stream"] == "vis"]
+    mse_a = {(r["object"], r["lookahead"]): r["mse"] for r in pers}
     mse_c = {(r["object"], r["lookahead"]): r["mse"] for r in c["rows"]}
     assert c["config"]["seed"] == 1 and mse_c.keys() == mse_a.keys() and mse_c != mse_a  # another world

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_runner import FAST, make_dataset
 
 from estimators import BasePredictor
 from evaluation.registry import Family, ModelSpec
@@ -16,7 +17,6 @@ from evaluation.report import write_report
 from evaluation.runner import RunConfig, run_benchmark
 from evaluation.splits import split_sessions
 from models import StackingEnsemble
-from test_runner import FAST, make_dataset
 
 
 class Trend(BasePredictor):
