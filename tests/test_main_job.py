@@ -123,15 +123,26 @@ def test_evaluate_a_single_csv_session(tmp_path: Path, capsys) -> None:
 def test_same_seed_and_preset_give_the_same_results_in_another_process(quick_report: Path, tmp_path: Path) -> None:
     """The same quick run in a process of its own (another PYTHONHASHSEED than this one's) writes
     the same results.json, byte for byte once ``without_timing`` has removed the wall-clock
-    measurements; another seed writes other errors."""
+    measurements."""
     a = json.loads((quick_report / "results.json").read_text(encoding="utf-8"))
     b = run_in_subprocess(tmp_path / "b", ["--preset", "quick"], hash_seed="2")
     assert TIMING_FIELDS <= json_keys(a)  # every timing field is there (none is a stale name) …
     assert a["rows"][0]["step_us_p50"] > 0
     assert json.dumps(without_timing(a), sort_keys=True) == json.dumps(without_timing(b), sort_keys=True)
     assert a["machine"] == b["machine"]  # … and all the rest is identical
-    c = run_in_subprocess(tmp_path / "c", ["--preset", "quick", "--seed", "1", "--models", "Persistence/vis"])
-    pers = [r for r in a["rows"] if r["model"] == "Persistence" and r["stream"] == "vis"]
-    mse_a = {(r["object"], r["lookahead"]): r["mse"] for r in pers}
-    mse_c = {(r["object"], r["lookahead"]): r["mse"] for r in c["rows"]}
-    assert c["config"]["seed"] == 1 and mse_c.keys() == mse_a.keys() and mse_c != mse_a  # another world
+
+
+def test_another_seed_gives_another_world_and_other_errors(tmp_path: Path) -> None:
+    """--seed reaches the simulation: on a small world (one session per object, 12 s), seed 1
+    gives other Persistence errors than seed 0 on the same rows."""
+    small = tmp_path / "small.toml"
+    small.write_text("[world]\ntask_sessions_per_object = 1\ntask_duration_s = 12.0\nmapping_sessions = 0\n")
+    mse = []
+    for seed in ("0", "1"):
+        out = tmp_path / f"seed{seed}"
+        args = ["run", "--preset", "quick", "--config", str(small), "--seed", seed, "--models", "Persistence/vis"]
+        assert main([*args, "--lookahead", "1", "--out", str(out), "--quiet"]) == 0
+        doc = json.loads((out / "results.json").read_text(encoding="utf-8"))
+        assert doc["config"]["seed"] == int(seed)
+        mse.append({(r["object"], r["lookahead"]): r["mse"] for r in doc["rows"]})
+    assert mse[0].keys() == mse[1].keys() and mse[0] != mse[1]
