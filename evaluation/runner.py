@@ -494,7 +494,9 @@ def _run(
                     traces[str(m)]["models"][spec.key] = yhat
                     if hasattr(pred, "mode_probabilities_series"):
                         traces[str(m)].setdefault("modes", {})[spec.key] = pred.mode_probabilities_series(series)
-            if not ok:
+            if not ok:  # skipped: no trace of it either (the first session's was kept above)
+                for part in ("models", "modes"):
+                    traces.get(str(m), {}).get(part, {}).pop(spec.key, None)
                 continue
             e_cat = np.concatenate(e_all)
             errs[spec.key] = e_cat

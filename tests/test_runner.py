@@ -144,3 +144,31 @@ def test_html_escapes_names_from_the_dataset(tmp_path: Path) -> None:
     html = (write_report(res, tmp_path / "r") / "index.html").read_text()
     assert "<script>alert(1)</script>" not in html
     assert "&lt;script&gt;alert(1)&lt;/script&gt;" in html
+
+
+class LateNaN(BasePredictor):
+    """Persistence, but NaN throughout every session after the first one it is run on."""
+
+    def __init__(self, lookahead: int) -> None:
+        self.lookahead, self.name = lookahead, "LateNaN"
+        self._inner, self._first = Persistence(lookahead), None
+
+    def _reset(self) -> None:
+        self._inner.reset()
+
+    def _predict_series(self, series):
+        self._first = self._first or series.name
+        out = self._inner.predict_series(series)
+        return out if series.name == self._first else np.full_like(out, np.nan)
+
+    def _step(self, z) -> float:
+        return self._inner.step(z)
+
+
+def test_a_model_skipped_for_nan_in_a_later_session_leaves_no_row_and_no_trace() -> None:
+    spec = ModelSpec("LateNaN", "vis", ("vis",), Family.CLASSICAL, 1, lambda m, ctx: LateNaN(m))
+    res = run_benchmark(make_dataset(), RunConfig(models=("Persistence", "LateNaN"), **FAST), extra_specs=[spec])
+    assert not [r for r in res.rows if r["model"] == "LateNaN"]
+    assert any(s["model"] == "LateNaN" and "non-finite" in s["reason"] for s in res.skipped)
+    assert all("Persistence/vis" in tr["models"] for tr in res.traces.values())
+    assert all("LateNaN/vis" not in tr["models"] for tr in res.traces.values())  # the figure draws scored models only
