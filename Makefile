@@ -36,3 +36,15 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) build *.egg-info .pytest_cache .hypothesis
+
+# Mutation testing (README, "Development"): mutmut on the modules that carry the project's promises;
+# never part of `make test` or CI. MUTANTS: mutant name globs (default: every configured module);
+# MUTATION_TESTS: the test files this module's mutants run (the others of [tool.mutmut] are deselected).
+MUTANTS ?=
+MUTATION_TESTS ?=
+.PHONY: mutation
+mutation: $(STAMP)
+	$(PY) -m pip install --quiet "mutmut>=3.3"
+	PYTEST_ADDOPTS="$(if $(MUTATION_TESTS),$(patsubst %,--deselect %,$(filter-out $(MUTATION_TESTS),$(wildcard tests/test_*.py))))" \
+	OMP_NUM_THREADS=1 nice -n 15 $(VENV)/bin/mutmut run --max-children 2 $(foreach m,$(MUTANTS),'$(m)')
+	$(VENV)/bin/mutmut results
