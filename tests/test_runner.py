@@ -172,3 +172,34 @@ def test_a_model_skipped_for_nan_in_a_later_session_leaves_no_row_and_no_trace()
     assert any(s["model"] == "LateNaN" and "non-finite" in s["reason"] for s in res.skipped)
     assert all("Persistence/vis" in tr["models"] for tr in res.traces.values())
     assert all("LateNaN/vis" not in tr["models"] for tr in res.traces.values())  # the figure draws scored models only
+
+
+def _without_delay(ds: Dataset) -> Dataset:
+    return Dataset(ds.name, ds.fps, tuple(Session(t=s.t, psi=s.psi, psi_vis=s.psi_vis, object=s.object,
+                                                  name=s.name) for s in ds.sessions))  # fmt: skip
+
+
+def test_delays_from_the_option_else_recorded_else_the_papers_range() -> None:
+    quick = dict(FAST, models=("Persistence",))
+    opt = run_benchmark(make_dataset(), RunConfig(delay_ms=(50.0, 120.0), **quick))
+    assert opt.delay["source"] == "--delay-ms"  # over the 90 ms the sessions record
+    # m = ceil(D · 30 fps): 50 ms -> 2 frames, 120 ms -> 4 frames
+    assert [(e["lookahead"], e["delays_ms"]) for e in opt.delay["entries"]] == [(2, [50.0]), (4, [120.0])]
+    assert opt.config["lookaheads_run"] == [1, 2, 4]
+    none = run_benchmark(_without_delay(make_dataset()), RunConfig(**quick))
+    assert none.delay["source"].startswith("the paper's range")
+    # 76.25 ms and 100 ms at 30 fps are both 3 frames ahead (2.2875 and 3.0, rounded up)
+    assert [(e["lookahead"], e["delays_ms"]) for e in none.delay["entries"]] == [(3, [76.25, 100.0])]
+
+
+def test_a_constant_training_reference_normalises_by_one() -> None:
+    ds = make_dataset()
+    flat = []
+    for s in ds.sessions:
+        psi = s.psi.copy()
+        psi[: int(0.8 * len(psi))] = 0.3  # the training part (the first 80 %) holds still
+        flat.append(Session(t=s.t, psi=psi, psi_vis=s.psi_vis, object=s.object, name=s.name, meta=s.meta))
+    res = run_benchmark(Dataset("flat", ds.fps, tuple(flat)), RunConfig(**dict(FAST, models=("Persistence",))))
+    assert res.dataset["psi_train_range"] == 1.0  # a zero range would divide by zero
+    r = res.table(1)[0]
+    assert r["mse_norm"] == r["mse"] and r["mae_norm"] == r["mae"]
