@@ -25,7 +25,7 @@ import pytest
 from filterpy.kalman import KalmanFilter
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.linalg import expm
+from test_filter_references import ref_F, ref_Q
 
 from estimators import (
     Backend,
@@ -44,35 +44,10 @@ DT = 1.0 / 30.0
 TOL = 1e-9
 #: The process-noise intensity of each model that the tests scale (units in estimators._models).
 Q_UNIT = {MotionModel.HOLD: 9e-6, MotionModel.CV: 25.0, MotionModel.CA: 1.0}
-_DIM = {MotionModel.HOLD: 1, MotionModel.CV: 2, MotionModel.CA: 3}
 
 
-# The references below build F and Q themselves, from each model's continuous-time statement (as
-# tests/test_filter_references.py derives and checks them), not with the functions under test.
-def reference_F(model: MotionModel, dt: float) -> np.ndarray:
-    """F = blockdiag(expm(A_d dt), 0): the model's d entries of [ψ, ψ̇, ψ̈] move by the shift
-    generator A_d (ψ' = ψ̇, ψ̇' = ψ̈), the others reset to 0. Shape (3, 3)."""
-    d = _DIM[model]
-    F = np.zeros((3, 3))
-    F[:d, :d] = expm(np.eye(d, k=1) * dt)
-    return F
-
-
-def reference_Q(model: MotionModel, dt: float, q: float) -> np.ndarray:
-    """Q = q Γ Γᵀ, shape (3, 3). Γ: HOLD e₀ (a random walk on ψ); CV ∫₀^dt expm(A₂ s) e₁ ds (an
-    acceleration held over the frame; Van Loan: the top-right column of expm([[A₂, e₁], [0, 0]] dt));
-    CA expm(A₃ dt) e₂ (the frame's increment of ψ̈, carried through the frame)."""
-    g = np.zeros(3)
-    if model is MotionModel.HOLD:
-        g[0] = 1.0
-    elif model is MotionModel.CV:
-        block = np.zeros((3, 3))
-        block[:2, :2] = np.eye(2, k=1)
-        block[1, 2] = 1.0
-        g[:2] = expm(block * dt)[:2, 2]
-    else:
-        g[:] = expm(np.eye(3, k=1) * dt)[:, 2]
-    return q * np.outer(g, g)
+# F and Q of the references come from each model's continuous-time statement, derived and
+# checked in tests/test_filter_references.py, not from the functions under test.
 
 
 def series(
@@ -187,8 +162,8 @@ def _extended_precision_kalman(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Filtered ψ and ψ̂[n+m] of a Kalman filter with the joint update, in 80-bit long double."""
     L = np.longdouble
-    F = reference_F(model, DT).astype(L)
-    Q = reference_Q(model, DT, q).astype(L)
+    F = ref_F(model, DT).astype(L)
+    Q = ref_Q(model, DT, q).astype(L)
     x = np.zeros(3, dtype=L)
     P = np.diag(np.asarray(KalmanConfig().p0, dtype=L))
     Fm = np.linalg.matrix_power(F.astype(np.float64), m).astype(L)
@@ -219,10 +194,10 @@ def _extended_precision_kalman(
 
 def _joint_filterpy(model: MotionModel, s: Series, q: float, r: float, m: int = 0) -> np.ndarray:
     """ψ̂[n+m] of filterpy's KalmanFilter with the joint two-row update (forecast by F^m)."""
-    Fm = np.linalg.matrix_power(reference_F(model, DT), m)
+    Fm = np.linalg.matrix_power(ref_F(model, DT), m)
     kf = KalmanFilter(dim_x=3, dim_z=2)
-    kf.F = reference_F(model, DT)
-    kf.Q = reference_Q(model, DT, q)
+    kf.F = ref_F(model, DT)
+    kf.Q = ref_Q(model, DT, q)
     kf.H = np.array([[1.0, 0, 0], [1.0, 0, 0]])
     kf.R = np.eye(2) * r
     kf.x = np.zeros((3, 1))
