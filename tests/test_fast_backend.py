@@ -18,7 +18,9 @@ What this file proves:
   (BLK 2001 eq. 6.3.2-4 and 6.3.3-4), and ``check_transition`` / ``coerce_enum`` refuse what
   they promise to refuse.
 
-F and Q of the references are written out from those closed forms, never taken from ``_models``.
+F, Q, the noise sum and the joint Kalman update of the references are those of
+``tests/test_filter_references.py`` (expm of each model's generator, checked there against the
+closed forms), never taken from ``_models``.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import math
 
 import numpy as np
 import pytest
+from test_filter_references import kf_update, ref_F, ref_noise_sum, ref_Q
 
 from estimators._fast import FastIMM, FastKalman, pack_f, pack_q, pack_state, unpack_state
 from estimators._models import (
@@ -41,42 +44,6 @@ from estimators._models import (
 )
 
 DT = 1.0 / 30.0
-LOG_2PI = math.log(2.0 * math.pi)
-
-
-def closed_form_F(model: MotionModel, dt: float) -> np.ndarray:
-    """HOLD diag(1, 0, 0); CV [[1, dt], [0, 1]] in the leading block; CA the full Taylor matrix."""
-    if model is MotionModel.HOLD:
-        return np.diag([1.0, 0.0, 0.0])
-    if model is MotionModel.CV:
-        return np.array([[1.0, dt, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
-    return np.array([[1.0, dt, dt * dt / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-
-
-def closed_form_Q(model: MotionModel, dt: float, q: float) -> np.ndarray:
-    """q on ψ (HOLD); q G Gᵀ with G = [dt²/2, dt] (CV, BLK 6.3.2-4) or [dt²/2, dt, 1] (CA, 6.3.3-4)."""
-    if model is MotionModel.HOLD:
-        return np.diag([q, 0.0, 0.0])
-    g = np.array([dt * dt / 2, dt, 0.0 if model is MotionModel.CV else 1.0])
-    return q * np.outer(g, g)
-
-
-def noise_sum(F: np.ndarray, Q: np.ndarray, m: int) -> np.ndarray:
-    """Σ_{i<m} Fⁱ Q Fⁱᵀ: the process noise that m predictions add to the state's covariance."""
-    return sum((np.linalg.matrix_power(F, i) @ Q @ np.linalg.matrix_power(F, i).T for i in range(m)), np.zeros((3, 3)))
-
-
-def joint_update(x, P, row, r):
-    """Textbook update with every finite entry of ``row`` at once; returns x, P, log N(y; 0, S)."""
-    ok = np.isfinite(row)
-    H = np.zeros((int(ok.sum()), 3))
-    H[:, 0] = 1.0
-    R = np.diag(np.asarray(r, dtype=float)[ok])
-    y = row[ok] - H @ x
-    S = H @ P @ H.T + R
-    K = np.linalg.solve(S, H @ P).T  # P H' S^-1 (S symmetric)
-    ll = -0.5 * (ok.sum() * LOG_2PI + np.linalg.slogdet(S)[1] + y @ np.linalg.solve(S, y))
-    return x + K @ y, (np.eye(3) - K @ H) @ P, float(ll)
 
 
 def reference_kalman_nll(F, Q, r, x0, P0, zs):
@@ -84,7 +51,7 @@ def reference_kalman_nll(F, Q, r, x0, P0, zs):
     for row in zs:
         x, P = F @ x, F @ P @ F.T + Q
         if np.isfinite(row).any():
-            x, P, ll = joint_update(x, P, row, r)
+            x, P, _, ll = kf_update(x, P, row, np.asarray(r, dtype=float))
             total -= ll
     return total, x, P
 
@@ -104,7 +71,7 @@ def reference_imm_nll(Fs, Qs, M, r, x0, P0, mu0, zs):
             x, P = Fs[j] @ xm, Fs[j] @ Pm @ Fs[j].T + Qs[j]
             ll = 0.0
             if np.isfinite(row).any():
-                x, P, ll = joint_update(x, P, row, r)
+                x, P, _, ll = kf_update(x, P, row, np.asarray(r, dtype=float))
             nx.append(x)
             nP.append(P)
             lls.append(ll)
@@ -130,10 +97,10 @@ def observations(rng: np.random.Generator, n: int, k: int, noise: float = 0.02) 
 
 
 def kalman(model: MotionModel, q: float, r, x0=None, p0=(1.0, 4.0, 9.0), m: int = 0) -> FastKalman:
-    F, Q = closed_form_F(model, DT), closed_form_Q(model, DT, q)
+    F, Q = ref_F(model, DT), ref_Q(model, DT, q)
     x0 = np.zeros(3) if x0 is None else np.asarray(x0, dtype=float)
     Fm = np.linalg.matrix_power(F, m)
-    Qm = noise_sum(F, Q, m)
+    Qm = ref_noise_sum(F, Q, m)
     return FastKalman(pack_f(F), pack_q(Q), r, pack_state(x0, np.diag(p0)), tuple(Fm[0]), float(Qm[0, 0]))
 
 
@@ -143,8 +110,8 @@ M3 = np.array([[0.90, 0.06, 0.04], [0.05, 0.90, 0.05], [0.03, 0.07, 0.90]])
 
 def imm(r, dims=(1, 2, 3), mu0=(0.5, 0.3, 0.2), p0=(1.0, 4.0, 9.0), modes=MODES, M=M3, m: int = 0) -> FastIMM:
     qs = {MotionModel.HOLD: 1e-4, MotionModel.CV: 4.0, MotionModel.CA: 2.0}
-    Fs = [closed_form_F(mo, DT) for mo in modes]
-    Qs = [closed_form_Q(mo, DT, qs[mo]) for mo in modes]
+    Fs = [ref_F(mo, DT) for mo in modes]
+    Qs = [ref_Q(mo, DT, qs[mo]) for mo in modes]
     a = [tuple(np.linalg.matrix_power(F, m)[0]) for F in Fs]
     s0 = pack_state(np.zeros(3), np.diag(p0))
     return FastIMM([pack_f(F) for F in Fs], [pack_q(Q) for Q in Qs], M, np.linalg.matrix_power(M, m), r, s0,
@@ -161,7 +128,7 @@ def test_kalman_nll_is_the_joint_gaussian_objective(model: MotionModel, k: int) 
     q = {MotionModel.HOLD: 1e-4, MotionModel.CV: 4.0, MotionModel.CA: 2.0}[model]
     x0, p0 = np.array([0.1, -0.2, 0.3]), (1.0, 4.0, 9.0)
     want, x_end, P_end = reference_kalman_nll(
-        closed_form_F(model, DT), closed_form_Q(model, DT, q), r, x0, np.diag(p0), zs
+        ref_F(model, DT), ref_Q(model, DT, q), r, x0, np.diag(p0), zs
     )
     eng = kalman(model, q, r, x0, p0)
     eng.step([0.5] * k)  # a state before the call, which the objective must not start from
@@ -179,8 +146,8 @@ def test_imm_nll_is_the_mixture_objective(k: int) -> None:
     zs = observations(rng, 120, k)
     r = [4e-4, 1e-3][:k]
     qs = {MotionModel.HOLD: 1e-4, MotionModel.CV: 4.0, MotionModel.CA: 2.0}
-    Fs = [closed_form_F(mo, DT) for mo in MODES]
-    Qs = [closed_form_Q(mo, DT, qs[mo]) for mo in MODES]
+    Fs = [ref_F(mo, DT) for mo in MODES]
+    Qs = [ref_Q(mo, DT, qs[mo]) for mo in MODES]
     mu0 = (0.5, 0.3, 0.2)
     want = reference_imm_nll(Fs, Qs, M3, r, np.zeros(3), np.diag([1.0, 4.0, 9.0]), mu0, zs)
     eng = imm(r, mu0=mu0)
@@ -195,7 +162,7 @@ def test_kalman_step_outputs_on_missing_and_present_frames() -> None:
     for k in (1, 2):
         eng = kalman(MotionModel.CV, 4.0, [4e-4, 1e-3][:k], x0=[0.2, 1.0, 0.0], m=3)
         # after reset: the prior's 3-step forecast ψ + 3 dt ψ̇
-        Fm = np.linalg.matrix_power(closed_form_F(MotionModel.CV, DT), 3)
+        Fm = np.linalg.matrix_power(ref_F(MotionModel.CV, DT), 3)
         assert eng.forecast == pytest.approx(0.2 + 3 * DT * 1.0)
         step = eng.step1 if k == 1 else eng.step
         for z in (math.nan, 0.25):
@@ -230,8 +197,8 @@ OUTSIDE = {1: ([0, 1, 2, 3, 4], [1, 2, 3, 4, 5]), 2: ([1, 3, 4], [2, 4, 5])}
 def test_imm_refuses_a_mode_non_zero_outside_its_block(d: int) -> None:
     f_out, q_out = OUTSIDE[d]
     model = {1: MotionModel.HOLD, 2: MotionModel.CV}[d]
-    base_f = list(pack_f(closed_form_F(model, DT)))
-    base_q = list(pack_q(closed_form_Q(model, DT, 1.0)))
+    base_f = list(pack_f(ref_F(model, DT)))
+    base_q = list(pack_q(ref_Q(model, DT, 1.0)))
     for which, idx in [("f", i) for i in f_out] + [("q", i) for i in q_out]:
         f, q = list(base_f), list(base_q)
         (f if which == "f" else q)[idx] = 0.01
@@ -291,15 +258,15 @@ def test_packing_layout() -> None:
 @pytest.mark.parametrize("model", MODES)
 def test_models_equal_their_closed_forms(model: MotionModel) -> None:
     for dt in (DT, 0.1):
-        np.testing.assert_allclose(transition_matrix(model, dt), closed_form_F(model, dt), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(transition_matrix(model, dt), ref_F(model, dt), rtol=0, atol=1e-15)
         np.testing.assert_allclose(
-            process_noise(model, dt, 2.5), closed_form_Q(model, dt, 2.5), rtol=1e-12, atol=0
+            process_noise(model, dt, 2.5), ref_Q(model, dt, 2.5), rtol=1e-12, atol=0
         )
-    F, Q = closed_form_F(model, 0.1), closed_form_Q(model, 0.1, 2.5)
+    F, Q = ref_F(model, 0.1), ref_Q(model, 0.1, 2.5)
     for m in (0, 1, 4):
         a, qm = forecast_row(transition_matrix(model, 0.1), process_noise(model, 0.1, 2.5), m)
         Fm = np.linalg.matrix_power(F, m)
-        Qm = noise_sum(F, Q, m)
+        Qm = ref_noise_sum(F, Q, m)
         np.testing.assert_allclose(a, Fm[0], rtol=1e-12, atol=1e-15)
         assert qm == pytest.approx(Qm[0, 0], rel=1e-12, abs=0)
 
