@@ -12,6 +12,12 @@ smooth angle are:
 * the Model Confidence Set of Hansen, Lunde & Nason (2011), from ``arch``: the models not
   significantly worse than the best.
 
+The samples of a benchmark come from several test sessions and, under rolling-origin evaluation,
+from several folds: a bootstrap block must not run from the end of one into the start of
+another. Given ``segments`` (a label per sample; a segment is a run of equal labels), the
+interval and the MCS resample whole non-overlapping blocks cut inside each segment (Carlstein
+1986), and the DM test's autocovariances pair only samples of the same segment.
+
 Every function takes targets and predictions (or errors) as arrays and returns numbers; nothing
 here knows about models, timing or reports.
 """
@@ -39,6 +45,7 @@ __all__ = [
     "mse_interval",
     "normalised",
     "rmse_deg",
+    "segment_blocks",
     "skill",
 ]
 
@@ -119,6 +126,56 @@ def _block_length(x: NDArray[np.float64]) -> int:
     return int(min(max(1, math.ceil(b)), max(1, x.size // 3)))
 
 
+def _segment_starts(segments: ArrayLike, n: int) -> NDArray[np.bool_]:
+    """True at the first sample of each segment (a run of equal labels)."""
+    seg = np.asarray(segments).reshape(-1)
+    if seg.shape != (n,):
+        raise ValueError(f"segments must have one label per sample ({n}), got shape {seg.shape}")
+    start = np.ones(n, dtype=bool)
+    start[1:] = seg[1:] != seg[:-1]
+    return start
+
+
+def segment_blocks(segments: ArrayLike, block: int) -> NDArray[np.int64]:
+    """Block index of every sample: each segment cut into consecutive blocks of ``block`` samples.
+
+    A segment's last, shorter remainder joins its last full block, and a segment shorter than
+    ``block`` is one block, so no block crosses a segment boundary and no sample is dropped.
+
+    Parameters
+    ----------
+    segments : array_like, shape (n,)
+        A label per sample, in time order; a segment is a run of equal labels.
+    block : int
+        Block length (>= 1).
+
+    Returns
+    -------
+    ndarray of int, shape (n,)
+        0, 0, …, 1, 1, … — the number of blocks is ``out[-1] + 1``.
+
+    Examples
+    --------
+    >>> segment_blocks([0, 0, 0, 0, 0, 1, 1], 2).tolist()
+    [0, 0, 1, 1, 1, 2, 2]
+    """
+    if int(block) != block or block < 1:
+        raise ValueError(f"block must be an integer >= 1, got {block!r}")
+    seg = np.asarray(segments).reshape(-1)
+    n = seg.size
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    starts = np.flatnonzero(_segment_starts(seg, n))
+    ends = np.append(starts[1:], n)
+    out = np.empty(n, dtype=np.int64)
+    nxt = 0
+    for a, b in zip(starts, ends):
+        k = max(1, (b - a) // int(block))  # blocks in this segment
+        out[a:b] = nxt + np.minimum(np.arange(b - a) // int(block), k - 1)
+        nxt += k
+    return out
+
+
 def mse_interval(
     y: ArrayLike,
     yhat: ArrayLike,
@@ -127,6 +184,7 @@ def mse_interval(
     reps: int = 1000,
     block: int | None = None,
     seed: int = 0,
+    segments: ArrayLike | None = None,
 ) -> tuple[float, float]:
     """Percentile interval for the MSE by the moving-block bootstrap of the squared errors.
 
@@ -142,6 +200,11 @@ def mse_interval(
         Block length; default the Politis–White optimal length of the squared errors.
     seed : int
         Seed of the resampling (``np.random.default_rng``).
+    segments : array_like, shape (n,), optional
+        A label per sample (e.g. one per test session and fold). Given, the bootstrap draws
+        whole blocks of :func:`segment_blocks` with replacement (as many as there are) and the
+        statistic is the pooled mean of the squared errors in the drawn blocks; no block spans
+        two segments. Without it, the moving-block bootstrap over the whole series.
 
     Returns
     -------
@@ -155,6 +218,15 @@ def mse_interval(
         m = float(e2.mean())
         return m, m
     size = block or _block_length(e2)
+    if segments is not None:
+        _segment_starts(segments, e2.size)  # checks the shape
+        ids = segment_blocks(segments, size)
+        sums = np.bincount(ids, weights=e2)
+        counts = np.bincount(ids).astype(np.float64)
+        draw = np.random.default_rng(seed).integers(0, sums.size, size=(reps, sums.size))
+        stat = sums[draw].sum(axis=1) / counts[draw].sum(axis=1)
+        lo, hi = np.percentile(stat, [50 * (1 - level), 50 * (1 + level)])
+        return float(lo), float(hi)
     bs = MovingBlockBootstrap(size, e2, seed=np.random.default_rng(seed))
     lo, hi = bs.conf_int(np.mean, reps=reps, method="percentile", size=level).ravel()
     return float(lo), float(hi)
@@ -177,7 +249,7 @@ class DMResult:
 
 
 def diebold_mariano(
-    e1: ArrayLike, e2: ArrayLike, *, horizon: int = 1, power: int = 2
+    e1: ArrayLike, e2: ArrayLike, *, horizon: int = 1, power: int = 2, segments: ArrayLike | None = None
 ) -> DMResult:
     """Test equal accuracy of two forecasts from their errors (Diebold & Mariano 1995).
 
@@ -194,6 +266,10 @@ def diebold_mariano(
         Forecast horizon h ≥ 1 (the lookahead m).
     power : int
         Loss exponent p (2: squared error, 1: absolute error).
+    segments : array_like, shape (n,), optional
+        A label per sample; the autocovariance at lag k then sums only the products
+        d_t · d_{t−k} of samples in the same segment (the ends of two test blocks are not
+        neighbours in time).
     """
     a, b = _pair(e1, e2)
     h = int(horizon)
@@ -205,8 +281,16 @@ def diebold_mariano(
         raise ValueError(f"{n} samples are too few for a DM test at horizon {h}")
     dbar = float(d.mean())
     dc = d - dbar
-    # gamma_k = (1/n) sum_t dc_t dc_{t-k}
-    gamma = [float(dc[k:] @ dc[: n - k]) / n for k in range(h)]
+    # gamma_k = (1/n) sum_t dc_t dc_{t-k}, over pairs inside one segment when segments are given
+    same = None if segments is None else np.asarray(segments).reshape(-1)
+    if same is not None:
+        _segment_starts(same, n)
+    gamma = [
+        float(dc[k:] @ dc[: n - k]) / n
+        if same is None or k == 0
+        else float((dc[k:] * (same[k:] == same[: n - k])) @ dc[: n - k]) / n
+        for k in range(h)
+    ]
     lrv = gamma[0] + 2.0 * sum(gamma[1:])
     if lrv <= 0:  # a degenerate (e.g. identical) pair: no evidence either way
         if dbar == 0:
@@ -228,6 +312,8 @@ class MCSResult:
     excluded: tuple[str, ...]
     pvalues: dict[str, float]
     size: float
+    blocks: int = 0  # independent blocks the bootstrap resampled (with ``segments``), else 0
+    block_length: int = 0  # their length (samples)
 
 
 def model_confidence_set(
@@ -238,6 +324,7 @@ def model_confidence_set(
     reps: int = 1000,
     block: int | None = None,
     seed: int = 0,
+    segments: ArrayLike | None = None,
 ) -> MCSResult:
     """The Model Confidence Set of Hansen, Lunde & Nason (2011), via ``arch.bootstrap.MCS``.
 
@@ -252,6 +339,11 @@ def model_confidence_set(
         Bootstrap replications, block length (default the Politis–White length of the mean
         loss differential), and seed. The stationary bootstrap and the range statistic
         (``method="R"``) are used.
+    segments : array_like, shape (n,), optional
+        A label per sample. Given, the losses are first averaged over the blocks of
+        :func:`segment_blocks` (none spans two segments) and the MCS bootstraps those block
+        means independently; ``blocks`` of the result says how many there were — the test's
+        effective sample size.
     """
     from arch.bootstrap import MCS
 
@@ -267,12 +359,18 @@ def model_confidence_set(
     uniq = np.sort(first)  # column of each distinct model, in input order
     rank = {int(c): k for k, c in enumerate(uniq)}
     of = [rank[int(first[g])] for g in group]  # distinct-model index of each input model
-    if uniq.size == 1:
-        return MCSResult(tuple(names), (), dict.fromkeys(names, 1.0), size)
     U = L[:, uniq]
     blk = block or _block_length(U.mean(axis=1) - U[:, 0])
-    mcs = MCS(U, size=size, reps=reps, block_size=blk, method="R", bootstrap="stationary",
-              seed=np.random.default_rng(seed))
+    n_blocks = 0
+    if segments is not None:
+        _segment_starts(segments, L.shape[0])
+        ids = segment_blocks(segments, blk)
+        n_blocks = int(ids[-1]) + 1 if ids.size else 0
+        U = np.stack([np.bincount(ids, weights=U[:, j]) for j in range(U.shape[1])], axis=1) / np.bincount(ids)[:, None]
+    if uniq.size == 1:
+        return MCSResult(tuple(names), (), dict.fromkeys(names, 1.0), size, n_blocks, blk)
+    mcs = MCS(U, size=size, reps=reps, block_size=1 if segments is not None else blk, method="R",
+              bootstrap="stationary", seed=np.random.default_rng(seed))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         mcs.compute()
@@ -281,7 +379,7 @@ def model_confidence_set(
     pvalues = {n: pv_u[of[k]] for k, n in enumerate(names)}
     included = tuple(n for k, n in enumerate(names) if of[k] in inc_u)
     excluded = tuple(n for k, n in enumerate(names) if of[k] not in inc_u)
-    return MCSResult(included, excluded, pvalues, size)
+    return MCSResult(included, excluded, pvalues, size, n_blocks, blk)
 
 
 def explained_variance(x: ArrayLike) -> NDArray[np.float64]:
