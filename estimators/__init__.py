@@ -2,6 +2,7 @@
 
 >>> from estimators import Series, Predictor
 >>> from estimators import Persistence, KalmanPredictor, IMMPredictor, MotionModel
+>>> from estimators import load_predictor   # any saved predictor: filter, network, composite
 """
 
 from estimators._common import FilterTrace
@@ -18,7 +19,11 @@ from estimators.interface import (
 )
 from estimators.kalman import KalmanConfig, KalmanPredictor
 from estimators.persistence import Persistence
+from estimators.saving import load_predictor, register_format
 from estimators.vision import ArucoAngleEstimator, VisionError
+
+# the filter file format registers its loader with estimators.saving (after the filters exist)
+from estimators import _filter_file  # noqa: F401  # isort: skip
 
 __all__ = [
     "MAX_ABS_OBSERVATION",
@@ -39,4 +44,6 @@ __all__ = [
     "Series",
     "Stream",
     "VisionError",
+    "load_predictor",
+    "register_format",
 ]

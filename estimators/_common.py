@@ -1,14 +1,22 @@
-"""Small pieces the classical predictors share: the lookahead check and the per-frame trace."""
+"""Small pieces the classical predictors share: the lookahead check, the per-frame trace, and
+saving to / loading from a filter file."""
 
 from __future__ import annotations
 
 import numbers
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["FilterTrace", "check_lookahead"]
+try:  # Python >= 3.11
+    from typing import Self
+except ImportError:  # pragma: no cover - Python 3.10
+    from typing_extensions import Self
+
+__all__ = ["FilterTrace", "SavedAsFilterFile", "check_lookahead"]
 
 
 def check_lookahead(lookahead: object, name: str) -> int:
@@ -48,3 +56,32 @@ class FilterTrace:
     nis: NDArray[np.float64]
     log_likelihood: NDArray[np.float64]
     mode_probabilities: NDArray[np.float64] | None = None
+
+
+class SavedAsFilterFile:
+    """``save`` / ``load`` of a classical predictor as one JSON file (``estimators._filter_file``:
+    format ``teleop-intent-filter/1``, its config and fitted ``_`` attributes)."""
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the predictor (fitted or not) as one JSON file; ``.json`` is added to a name
+        without it. Returns the file, which ``load`` and ``estimators.load_predictor`` open.
+
+        The per-session state is not saved: a loaded predictor starts as after ``reset()``.
+        """
+        from estimators._filter_file import save_filter
+
+        return save_filter(self, path)  # type: ignore[arg-type]
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self:
+        """Read a file written by ``save``; it must hold this class (or a subclass).
+
+        Raises
+        ------
+        ValueError
+            For any fault in the file: a missing or extra key, a wrong type, a non-finite or
+            wrong-shape array, an unknown class, another format tag (naming the file and the key).
+        """
+        from estimators._filter_file import load_filter
+
+        return load_filter(path, expect=cls)  # type: ignore[arg-type, return-value]

@@ -44,7 +44,7 @@ from filterpy.kalman import predict as kf_predict
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import expit, logit
 
-from estimators._common import FilterTrace, check_lookahead
+from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead
 from estimators._fast import LIKELIHOOD_FLOOR, FastIMM, pack_f, pack_q, pack_state, unpack_state
 from estimators._fitting import (
     fit_chunks,
@@ -333,7 +333,7 @@ def make_imm_engine(
 
 
 # -- the predictor ------------------------------------------------------------------------------
-class IMMPredictor(BasePredictor):
+class IMMPredictor(SavedAsFilterFile, BasePredictor):
     """ψ̂[n + m] from an IMM of hold / move / accelerate modes; gives the mode probabilities.
 
     Parameters
@@ -439,6 +439,11 @@ class IMMPredictor(BasePredictor):
         )  # fmt: skip
 
     # -- state ------------------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        """The frame period (s) the filter runs on: ``dt_`` after ``fit``, ``config.dt`` before."""
+        return float(self._dt)
+
     @property
     def M(self) -> NDArray[np.float64]:
         return self._M.copy()
@@ -558,12 +563,25 @@ class IMMPredictor(BasePredictor):
                 p_stay = float(expit(t))
         M = self._M if cfg.transition is not None else stay_matrix(n, p_stay)
         n_obs = int(sum(np.isfinite(c).any(axis=1).sum() for c in chunks))
-        self.dt_ = dt
-        self.r_ = np.asarray(r, dtype=np.float64)
-        self.q_ = np.asarray(q, dtype=np.float64)
-        self.transition_matrix_ = M.copy()
-        self.nll_ = nll(q, p_stay) / n_obs if n_obs else _NAN
-        self._dt, self._r, self._q, self._M = dt, list(r), list(q), M
+        nll_ = nll(q, p_stay) / n_obs if n_obs else _NAN
+        self._set_fitted(dt_=dt, r_=r, q_=q, transition_matrix_=M, nll_=nll_)
+
+    def _set_fitted(
+        self,
+        *,
+        dt_: float,
+        r_: Sequence[float],
+        q_: Sequence[float],
+        transition_matrix_: NDArray[np.float64],
+        nll_: float,
+    ) -> None:
+        """Take the fitted parameters (from ``_fit``, or from a saved file) and rebuild the filter."""
+        self.dt_ = dt_
+        self.r_ = np.asarray(r_, dtype=np.float64)
+        self.q_ = np.asarray(q_, dtype=np.float64)
+        self.transition_matrix_ = transition_matrix_.copy()
+        self.nll_ = nll_
+        self._dt, self._r, self._q, self._M = dt_, list(r_), list(q_), transition_matrix_
         self._build()
 
     def _reset(self) -> None:

@@ -42,7 +42,7 @@ from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as kf_predict
 from numpy.typing import ArrayLike, NDArray
 
-from estimators._common import FilterTrace, check_lookahead
+from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead
 from estimators._fast import FastKalman, pack_f, pack_q, pack_state, unpack_state
 from estimators._fitting import (
     fit_chunks,
@@ -367,7 +367,7 @@ def fit_kalman_noise(
 
 
 # -- the predictor ------------------------------------------------------------------------------
-class KalmanPredictor(BasePredictor):
+class KalmanPredictor(SavedAsFilterFile, BasePredictor):
     """ψ̂[n + m] from a Kalman filter with a constant-velocity or constant-acceleration model.
 
     Parameters
@@ -470,6 +470,11 @@ class KalmanPredictor(BasePredictor):
         self._engine = make_kalman_engine(self.model, self._dt, self._q, self._r, self.config.p0, self._m, self.backend)
 
     @property
+    def dt(self) -> float:
+        """The frame period (s) the filter runs on: ``dt_`` after ``fit``, ``config.dt`` before."""
+        return float(self._dt)
+
+    @property
     def F(self) -> NDArray[np.float64]:
         return transition_matrix(self.model, self._dt)
 
@@ -523,8 +528,12 @@ class KalmanPredictor(BasePredictor):
         q, r, nll = fit_kalman_noise(
             self.model, train, dt, q0, r0, free, cfg.p0, cfg.max_fit_frames, cfg.search_decades
         )
-        self.dt_, self.q_, self.r_, self.nll_ = dt, q, np.asarray(r), nll
-        self._dt, self._q, self._r = dt, q, list(r)
+        self._set_fitted(dt_=dt, q_=q, r_=r, nll_=nll)
+
+    def _set_fitted(self, *, dt_: float, q_: float, r_: Sequence[float], nll_: float) -> None:
+        """Take the fitted parameters (from ``_fit``, or from a saved file) and rebuild the filter."""
+        self.dt_, self.q_, self.r_, self.nll_ = dt_, q_, np.asarray(r_), nll_
+        self._dt, self._q, self._r = dt_, q_, list(r_)
         self._build()
 
     def _reset(self) -> None:

@@ -6,7 +6,8 @@ first finite observation of a session it returns NaN (there is nothing to persis
 classical predictor whose output may be NaN, and only then.
 
 Like the filters it refuses ±inf, |z| > ``MAX_ABS_OBSERVATION`` and non-numbers
-(``ValueError`` / ``TypeError``, ``estimators.interface``) without changing its state.
+(``ValueError`` / ``TypeError``, ``estimators.interface``) without changing its state. It saves
+as a filter file (``save`` / ``load``, ``estimators._filter_file``).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from estimators._common import check_lookahead
+from estimators._common import SavedAsFilterFile, check_lookahead
 from estimators.interface import BasePredictor, Series
 
 __all__ = ["Persistence"]
@@ -22,7 +23,7 @@ __all__ = ["Persistence"]
 _NAN = float("nan")
 
 
-class Persistence(BasePredictor):
+class Persistence(SavedAsFilterFile, BasePredictor):
     """ψ̂[n + m] = the latest finite observation at or before n (NaN before any).
 
     Parameters

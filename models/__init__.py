@@ -6,6 +6,10 @@
 The pipeline (sliding windows, the min-max scaler) is in ``models.pipeline``; every network is
 trained by ``models.training.train``; checkpoints (safetensors + JSON) by
 ``models.checkpoint``. See the README, "Learned models".
+
+Importing this package registers its two saved formats with ``estimators.saving`` (network
+checkpoints and composite folders), so that ``estimators.load_predictor`` opens them: the
+``estimators`` package may not import this one (DESIGN.md), this one fills its registry.
 """
 
 from models.checkpoint import load_checkpoint, save_checkpoint
@@ -32,6 +36,12 @@ from models.paper import PaperPipeline, fit_paper_pipeline
 from models.pipeline import MinMaxScaler, sliding_windows
 from models.presets import ModelKind, Preset, preset_config
 from models.training import Device, ScalingMode, TrainConfig, TrainData, TrainResult, train
+
+from estimators.saving import register_format  # isort: skip
+from models import checkpoint as _checkpoint, ensemble as _ensemble  # isort: skip
+
+register_format(_checkpoint.FORMAT, _checkpoint.load_network_predictor)
+register_format(_ensemble.FORMAT, _ensemble.load_composite)
 
 __all__ = [
     "Activation",

@@ -23,6 +23,9 @@ architecture or describe a huge network, scalers that are not finite positive nu
 ``ValueError`` naming the file and the key. The architecture's tensor shapes are worked out on
 torch's ``meta`` device and compared with the weights file's header before any memory is
 allocated for them.
+
+``estimators.load_predictor`` opens the checkpoint of a predictor of ψ (``EncoderPredictor``)
+through :func:`load_network_predictor`, which ``models`` registers for this format when imported.
 """
 
 from __future__ import annotations
@@ -32,7 +35,6 @@ import importlib.metadata
 import json
 import os
 import platform
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -43,10 +45,12 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
+from estimators.interface import BasePredictor
+from estimators.saving import atomic_write as _atomic_write
 from models.base import NetworkModel, registered_architectures
 from models.pipeline import MinMaxScaler
 
-__all__ = ["FORMAT", "checkpoint_paths", "load_checkpoint", "save_checkpoint"]
+__all__ = ["FORMAT", "checkpoint_paths", "load_checkpoint", "load_network_predictor", "save_checkpoint"]
 
 #: The format tag of every checkpoint's JSON (and of its weights' metadata).
 FORMAT = "teleop-intent-checkpoint/1"
@@ -74,19 +78,6 @@ def _versions() -> dict[str, str]:
         "numpy": np.__version__,
         "python": platform.python_version(),
     }
-
-
-def _atomic_write(path: Path, write: Any) -> None:
-    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it to ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _sha256(path: Path) -> str:
@@ -342,4 +333,24 @@ def load_checkpoint(
     model.x_scaler_, model.y_scaler_ = x_scaler, y_scaler
     model.train_result_ = None
     model._after_load()
+    return model
+
+
+def load_network_predictor(path: str | os.PathLike[str]) -> BasePredictor:
+    """A checkpoint of a network that predicts ψ ahead (``EncoderPredictor``), for
+    ``estimators.load_predictor`` (``models`` registers it for this format when imported).
+
+    Raises
+    ------
+    ValueError
+        As :func:`load_checkpoint`, and if the checkpoint holds a network that is not a
+        predictor of ψ (a ``MappingNet`` or ``KinRegressor``: open those with ``load_checkpoint``).
+    """
+    model = load_checkpoint(path)
+    if not isinstance(model, BasePredictor):
+        _, meta = checkpoint_paths(path)
+        raise ValueError(
+            f"{meta}: arch: a {model.arch} is not a predictor of ψ ahead (fit / step / predict_series);"
+            " open it with models.load_checkpoint"
+        )
     return model

@@ -21,19 +21,62 @@ the paper's two encoders, two Kalman filters, an encoder and an IMM — is one l
 Each base is given the stream(s) it reads: the ensemble takes multi-stream ``Series`` (e.g.
 streams ``("vis", "kin")``) and hands each base the columns it names, through
 ``Series.select``. ``step(z)`` takes one value per stream of ``streams``, in that order.
+
+``save(path)`` writes a folder (format ``teleop-intent-composite/1``): ``manifest.json`` and one
+saved part per base, each in the base's own format (a filter's JSON, a network's checkpoint, a
+composite's folder)::
+
+    {
+      "format": "teleop-intent-composite/1",
+      "class": "StackingEnsemble",
+      "name": "StackingEnsemble",
+      "lookahead": 1,
+      "streams": ["vis", "kin"],
+      "arguments": {"bias": false, "fit_bases": false},
+      "fitted": {"coef_": [0.61, 0.40], "intercept_": 0.0, "n_fit_": 171},   # null: not fitted
+      "bases": [
+        {"name": "Encoder", "class": "EncoderPredictor", "streams": ["vis"], "file": "base0_Encoder.json"},
+        {"name": "Encoder", "class": "EncoderPredictor", "streams": ["kin"], "file": "base1_Encoder.json"}
+      ],
+      "versions": {"teleop-intent": "0.1.0", "numpy": "2.2.6"}
+    }
+
+``StackingEnsemble.load`` (and ``estimators.load_predictor``) checks every key as the other
+formats do (``ValueError`` naming the file and the key), opens each base through
+``estimators.load_predictor`` (a base's file must lie inside the folder) and refuses a base whose
+class, name or lookahead differs from the manifest's.
 """
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from collections.abc import Sequence
-from typing import ClassVar
+from pathlib import Path
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from estimators import saving
 from estimators.interface import BasePredictor, Series, Stream, aligned_targets
+from estimators.saving import MANIFEST, array, check_keys, confined, fault, integer, number, string
 
-__all__ = ["StackingEnsemble"]
+try:  # Python >= 3.11
+    from typing import Self
+except ImportError:  # pragma: no cover - Python 3.10
+    from typing_extensions import Self
+
+__all__ = ["FORMAT", "StackingEnsemble", "load_composite"]
+
+#: The format tag of a saved composite predictor's ``manifest.json``.
+FORMAT = "teleop-intent-composite/1"
+#: The most bases a saved composite may list.
+MAX_BASES = 64
+#: The keys of a composite's manifest, in the order they are written.
+_KEYS = ("format", "class", "name", "lookahead", "streams", "arguments", "fitted", "bases", "versions")
+_BASE_KEYS = ("name", "class", "streams", "file")
 
 
 def _stream_key(s: str | Stream) -> str:
@@ -200,6 +243,192 @@ class StackingEnsemble(BasePredictor):
             d["bias"] = self.intercept_
         return d
 
+    # -- saving ----------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the ensemble as a folder: ``manifest.json`` and one saved part per base.
+
+        The folder is built under a temporary name beside ``path`` and renamed into place; an
+        existing ``path`` is replaced only if it is empty or a saved composite.
+
+        Returns
+        -------
+        Path
+            The folder (what ``load`` and ``estimators.load_predictor`` open).
+
+        Raises
+        ------
+        TypeError
+            If a base cannot be saved (it has no ``save``).
+        FileExistsError
+            If ``path`` is a file, or a non-empty folder that is not a saved composite.
+        """
+        folder = Path(path)
+        _check_replaceable(folder)
+        for p, _ in self.bases:
+            if not callable(getattr(p, "save", None)):
+                raise TypeError(f"{self.name}: base {getattr(p, 'name', p)!r} ({type(p).__name__}) cannot be saved")
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
+        try:
+            entries = []
+            for j, (p, keys) in enumerate(self.bases):
+                written = Path(p.save(tmp / f"base{j}_{_safe(str(p.name))}"))
+                entries.append(
+                    {"name": str(p.name), "class": type(p).__name__, "streams": list(keys),
+                     "file": written.relative_to(tmp).as_posix()}
+                )  # fmt: skip
+            fitted = None
+            if self._fitted and self.coef_ is not None:
+                fitted = {
+                    "coef_": [float(c) for c in self.coef_],
+                    "intercept_": float(self.intercept_),
+                    "n_fit_": int(self.n_fit_),
+                }
+            doc = {
+                "format": FORMAT,
+                "class": type(self).__name__,
+                "name": str(self.name),
+                "lookahead": int(self.lookahead),
+                "streams": list(self.streams),
+                "arguments": {"bias": self.bias, "fit_bases": self.fit_bases},
+                "fitted": fitted,
+                "bases": entries,
+                "versions": saving.versions(),
+            }
+            saving.write_document(tmp / MANIFEST, doc)
+            if folder.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".old", dir=folder.parent))
+                old.rmdir()
+                folder.rename(old)
+                tmp.rename(folder)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                tmp.rename(folder)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return folder
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self:
+        """Read a folder written by ``save`` (module docstring); see :func:`load_composite`."""
+        return load_composite(path, expect=cls)  # type: ignore[return-value]
+
     def __repr__(self) -> str:
         inner = ", ".join(f"({getattr(p, 'name', p)!r}, {k})" for p, k in self.bases)
         return f"StackingEnsemble([{inner}], bias={self.bias})"
+
+
+#: Class name in a manifest → class. The only classes a composite's manifest can produce.
+_CLASSES: dict[str, type[StackingEnsemble]] = {"StackingEnsemble": StackingEnsemble}
+
+
+def _safe(name: str) -> str:
+    keep = "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+    return keep[:60] or "base"
+
+
+def _check_replaceable(folder: Path) -> None:
+    if folder.is_file() or folder.is_symlink():
+        raise FileExistsError(f"{folder} exists and is not a folder")
+    if folder.is_dir() and any(folder.iterdir()):
+        try:
+            saving.read_document(folder / MANIFEST, FORMAT)
+        except (ValueError, FileNotFoundError):
+            raise FileExistsError(f"{folder} exists, is not empty and is not a saved composite predictor") from None
+
+
+def _streams(value: Any, file: Path, key: str) -> tuple[str, ...]:
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
+        raise fault(file, key, "a non-empty list of stream names", value)
+    return tuple(value)
+
+
+def load_composite(path: str | os.PathLike[str], expect: type[StackingEnsemble] | None = None) -> StackingEnsemble:
+    """Read a composite predictor's folder written by ``StackingEnsemble.save``.
+
+    Parameters
+    ----------
+    path : path-like
+        The folder (or its ``manifest.json``).
+    expect : class, optional
+        The manifest must hold this class (or a subclass).
+
+    Raises
+    ------
+    FileNotFoundError
+        If the folder, its manifest or a base's file is missing.
+    ValueError
+        For any fault in the manifest or a base (the message names the file and the key).
+    """
+    folder = Path(path)
+    if folder.name == MANIFEST and folder.is_file():
+        folder = folder.parent
+    file = folder / MANIFEST
+    doc = saving.read_document(file, FORMAT)
+    check_keys(doc, dict.fromkeys(_KEYS), file)
+    kind = string(doc["class"], file, "class")
+    if kind not in _CLASSES:
+        raise ValueError(f"{file}: class: unknown composite class {kind!r}; known: {', '.join(sorted(_CLASSES))}")
+    cls = _CLASSES[kind]
+    if expect is not None and not issubclass(cls, expect):
+        raise ValueError(f"{file}: class: the folder holds a {kind}, not a {expect.__name__}")
+    name = string(doc["name"], file, "name")
+    m = integer(doc["lookahead"], file, "lookahead", lo=0)
+    streams = _streams(doc["streams"], file, "streams")
+    args = doc["arguments"]
+    if not isinstance(args, dict):
+        raise fault(file, "arguments", "an object with keys ['bias', 'fit_bases']", args)
+    check_keys(args, dict.fromkeys(("bias", "fit_bases")), file, "arguments")
+    for key in ("bias", "fit_bases"):
+        if not isinstance(args[key], bool):
+            raise fault(file, f"arguments.{key}", "true or false", args[key])
+    versions = doc["versions"]
+    if not isinstance(versions, dict):
+        raise fault(file, "versions", "an object", versions)
+    check_keys(versions, saving.versions(), file, "versions")
+    for key, v in versions.items():
+        string(v, file, f"versions.{key}")
+    entries = doc["bases"]
+    if not isinstance(entries, list) or not 1 <= len(entries) <= MAX_BASES:
+        raise fault(file, "bases", f"a list of 1 to {MAX_BASES} bases", entries)
+    bases = []
+    for j, entry in enumerate(entries):
+        where = f"bases[{j}]"
+        if not isinstance(entry, dict):
+            raise fault(file, where, f"an object with keys {list(_BASE_KEYS)}", entry)
+        check_keys(entry, dict.fromkeys(_BASE_KEYS), file, where)
+        base_name = string(entry["name"], file, f"{where}.name")
+        base_class = string(entry["class"], file, f"{where}.class")
+        keys = _streams(entry["streams"], file, f"{where}.streams")
+        part = confined(folder, entry["file"], file, f"{where}.file")
+        pred = saving.load_predictor(part)
+        if type(pred).__name__ != base_class or pred.name != base_name:
+            raise ValueError(
+                f"{file}: {where}: the manifest lists a {base_class} {base_name!r}, {part} holds a"
+                f" {type(pred).__name__} {pred.name!r}"
+            )
+        if int(pred.lookahead) != m:
+            raise ValueError(f"{file}: {where}: {part} predicts m = {pred.lookahead} frames ahead, manifest m = {m}")
+        bases.append((pred, keys))
+    try:
+        ens = cls(bases, bias=args["bias"], fit_bases=args["fit_bases"], name=name)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{file}: bases: do not make a {kind} ({exc})") from None
+    if ens.streams != streams:
+        raise ValueError(f"{file}: streams: {list(streams)}, but the bases read {list(ens.streams)} (first-use order)")
+    fitted = doc["fitted"]
+    if fitted is not None:
+        if not isinstance(fitted, dict):
+            raise fault(file, "fitted", "null or an object with keys ['coef_', 'intercept_', 'n_fit_']", fitted)
+        check_keys(fitted, dict.fromkeys(("coef_", "intercept_", "n_fit_")), file, "fitted")
+        coef = array(fitted["coef_"], file, "fitted.coef_", (len(bases),))
+        intercept = number(fitted["intercept_"], file, "fitted.intercept_")
+        if not ens.bias and intercept != 0.0:
+            raise ValueError(f"{file}: fitted.intercept_: {intercept!r}, but an ensemble without bias has none (0)")
+        ens.coef_ = coef
+        ens.intercept_ = intercept
+        ens.n_fit_ = integer(fitted["n_fit_"], file, "fitted.n_fit_", lo=0)
+        ens._fitted = True
+        ens.reset()
+    return ens
