@@ -186,6 +186,83 @@ def _cmd_extract_video(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- resample ----------------------------------------------------------------------------------
+def _cmd_resample(args: argparse.Namespace) -> int:
+    import math
+
+    import numpy as np
+
+    from evaluation._io import refuse_non_empty
+    from evaluation.dataset import load_dataset, load_session, save_dataset
+    from evaluation.resample import resample_dataset, resample_session
+
+    fps = args.fps
+    if not (math.isfinite(fps) and fps > 0):
+        raise CLIError(f"--fps: must be a positive number of frames per second, got {fps:g}")
+    src, out = args.input, args.out
+    if src.is_dir():
+        if out.suffix.lower() in (".npz", ".csv"):
+            raise CLIError(f"--out: {src} is a dataset folder, so OUT is a dataset folder too, not a {out.suffix} file")
+        try:
+            refuse_non_empty(out, args.force, "pass --force to replace it")
+        except FileExistsError as exc:
+            raise CLIError(f"--out: {exc}") from None
+        ds = load_dataset(src)
+        new = resample_dataset(ds, fps)
+        save_dataset(new, out, overwrite=args.force)
+        pairs = list(zip(ds.sessions, new.sessions))
+        what = f"{len(pairs)} sessions of dataset {ds.name!r} (declared {ds.fps:.5g} fps)"
+    elif src.is_file():
+        suffix = src.suffix.lower()
+        if suffix not in (".npz", ".csv"):
+            raise CLIError(f"{src}: expected a dataset folder or a .npz/.csv session file, not {suffix or 'no suffix'}")
+        if out.suffix.lower() != suffix:
+            raise CLIError(f"--out: {out} must be a {suffix} file, the same kind as {src.name}")
+        if out.exists() and not args.force:
+            raise CLIError(f"--out: {out} exists; pass --force to replace it")
+        s = load_session(src)
+        r = resample_session(s, fps)
+        if suffix == ".csv":
+            line = (
+                f"teleop-intent resample {src.name} --fps {fps:g}: from {s.fps:.5g} fps ({len(s)} frames) to"
+                f" {fps:g} fps ({len(r)} frames); psi, psi_vis linearly interpolated, NaN in gaps of the old"
+                " clock; joints held there"
+            )
+            r.to_csv(out, comments=[*s.meta.get("comments", []), line])
+        else:
+            r.to_npz(out)
+        pairs = [(s, r)]
+        what = f"session {s.name!r}"
+    else:
+        raise CLIError(f"{src}: no such dataset folder or session file")
+    before = sum(len(a) for a, _ in pairs)
+    after = sum(len(b) for _, b in pairs)
+    in_gaps = sum(int(b.meta["resampled_gap_frames"]) for _, b in pairs)
+    print(
+        f"wrote {out}: {what} resampled to {fps:g} fps, {before} -> {after} frames;"
+        f" {in_gaps} new frames fall in gaps of the old clock (NaN psi and psi_vis there, joints held)"
+    )
+    head = ["session", "fps_before", "frames_before", "frames_after", "in_gaps", "psi_nan_before", "psi_nan_after"]
+    rows = [
+        [a.name, f"{a.fps:.5g}", str(len(a)), str(len(b)), str(b.meta["resampled_gap_frames"]),
+         str(int(np.isnan(a.psi).sum())), str(int(np.isnan(b.psi).sum()))]
+        for a, b in pairs
+    ]  # fmt: skip
+    table = [head, *rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(head))]
+    for row in table:
+        print(("  " + "  ".join(c.ljust(w) for c, w in zip(row, widths))).rstrip())
+    slower = [a.fps for a, _ in pairs if 0 < a.fps < fps * 0.99]
+    if slower:
+        ahead = 1000.0 / min(slower)
+        print(
+            f"note: upsampled from {min(slower):.5g} fps: an interpolated frame holds part of the next original"
+            f" frame (up to {ahead:.1f} ms ahead), so lookaheads under {ahead:.1f} ms partly see their target",
+            file=sys.stderr,
+        )
+    return 0
+
+
 # -- parser ------------------------------------------------------------------------------------
 # -- evaluate / run --------------------------------------------------------------------------
 def _int_list(text: str, option: str) -> tuple[int, ...]:
@@ -231,6 +308,10 @@ def _run_config(args: argparse.Namespace, file=None):
         kw["models"] = tuple(m.strip() for m in args.models.split(",") if m.strip())
     if args.delay_ms:
         kw["delay_ms"] = _float_list(args.delay_ms, "--delay-ms")
+    if getattr(args, "split", None) is not None:
+        kw["split"] = args.split
+    if getattr(args, "folds", None) is not None:
+        kw["folds"] = args.folds
     if kw.get("preset") == "quick":  # smaller statistics for the first look, unless the file sets them
         kw.setdefault("bootstrap_reps", 200)
         kw.setdefault("timing_steps", 500)
@@ -308,6 +389,7 @@ def _check_out(out: Path, force: bool) -> None:
 
 def _show(results, out: Path, quiet: bool) -> None:
     print(f"report: {out / 'index.html'}  (also report.md, results.json, results.csv, figures/)")
+    print(f"split: {results.dataset.get('split_reason') or results.dataset['split']}")
     ms = sorted({1, *(e["lookahead"] for e in results.delay.get("entries", []))})
     for m in ms:
         rows = results.table(m)[:5]
@@ -330,6 +412,8 @@ def _show(results, out: Path, quiet: bool) -> None:
     for reason, who in by_reason.items():
         more = f" and {len(who) - 6} more" if len(who) > 6 else ""
         print(f"note: skipped {', '.join(who[:6])}{more}: {reason}", file=sys.stderr)
+    for w in results.warnings:  # said even with --quiet: a number that means little is news
+        print(f"warning [{w['code']}] {w['subject']}: {w['message']}", file=sys.stderr)
 
 
 def _fingerprint(command: str, config, **extra) -> dict:
@@ -348,7 +432,31 @@ def _finish(results, args: argparse.Namespace, folder: Path, explicit: bool) -> 
     if not explicit:  # the report is complete: the default training folder has done its job
         shutil.rmtree(folder, ignore_errors=True)
     _show(results, out, args.quiet)
+    if getattr(args, "export", None) is not None:
+        _export(results, args.export, args.force)
     return 0
+
+
+def _export(results, folder: Path, force: bool) -> None:
+    """``--export DIR``: every fitted model of the final fit, and DIR/manifest.json."""
+    from evaluation.deploy import export_predictors
+
+    _check_out(folder, force)
+    manifest = export_predictors(results.fitted, folder, _export_info(results), overwrite=force)
+    print(f"exported {len(manifest['models'])} models to {folder} (manifest.json names each)")
+
+
+def _export_info(results) -> dict:
+    """What the manifest says of each exported model beside its file: frame rate, test MSE."""
+    mse = {
+        (f"{r['model']}/{r['stream']}", r["lookahead"]): r["mse"] for r in results.rows if r["object"] == "all"
+    }
+    return {
+        "fps": results.dataset["fps"],
+        "dataset": results.dataset["name"],
+        "split": results.dataset["split"],
+        "mse": mse,
+    }
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -357,6 +465,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     config = _run_config(args, _config_file(args))
     _check_out(args.out, args.force)
+    if args.export is not None:  # before the run, not after minutes of fitting
+        _check_out(args.export, args.force)
     ds = load_dataset(args.dataset)
     test = load_dataset(args.test) if args.test is not None else None
     progress = not args.quiet and sys.stderr.isatty()
@@ -381,6 +491,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     file = _config_file(args)
     config = _run_config(args, file)
     _check_out(args.out, args.force)
+    if args.export is not None:  # before the run, not after minutes of fitting
+        _check_out(args.export, args.force)
     progress = not args.quiet and sys.stderr.isatty()
     world = file.world if file is not None and file.world is not None else _world_for(config.preset)
     fp = _fingerprint("run", config, world=json.loads(json.dumps(config_to_dict(world))))
@@ -428,6 +540,16 @@ def _add_run_options(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--delay-ms", help="round-trip delays for the delay analysis (default: recorded ones)")
     p.add_argument("--device", choices=["cpu", "cuda"], default=None, help="device of the networks (default cpu)")
     p.add_argument(
+        "--split", choices=["auto", "time", "session", "cv"], default=None,
+        help="time (0.8/0.1/0.1 in each session), session (whole sessions), cv (rolling origin over"
+        " --folds folds) or auto (default: time where its test part holds >= 1000 scorable samples, else cv)",
+    )
+    p.add_argument("--folds", type=int, default=None, help="folds K of --split cv (default 5)")
+    p.add_argument(
+        "--export", type=Path, metavar="DIR",
+        help="also write every fitted model of the final fit to DIR (with DIR/manifest.json), for `predict`",
+    )
+    p.add_argument(
         "--config", type=Path, metavar="FILE.toml",
         help="a configuration file ([run], [world] tables; options given here override it)",
     )
@@ -441,6 +563,93 @@ def _add_run_options(p: argparse.ArgumentParser, out_default: str) -> None:
     )
     p.add_argument("--force", action="store_true", help="replace a non-empty --out")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+# -- predict -----------------------------------------------------------------------------------
+def _time_range(session, start: float | None, stop: float | None):
+    """The frames of ``session`` with start <= t <= stop (``--start``/``--stop``)."""
+    import numpy as np
+
+    if start is None and stop is None:
+        return session
+    lo = -np.inf if start is None else start
+    hi = np.inf if stop is None else stop
+    idx = np.flatnonzero((session.t >= lo) & (session.t <= hi))
+    if idx.size == 0:
+        raise CLIError(
+            f"--start/--stop: no frame of session {session.name!r} lies in [{lo:g}, {hi:g}] s"
+            f" (it runs from {session.t[0]:g} to {session.t[-1]:g} s)"
+        )
+    return session.slice(int(idx[0]), int(idx[-1]) + 1)
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    import warnings
+
+    import numpy as np
+
+    from evaluation.dataset import DatasetWarning, load_dataset, load_session
+    from evaluation.deploy import find_exported, is_export, predict_session, write_predictions
+
+    out = args.out
+    if out.suffix.lower() != ".csv":
+        raise CLIError(f"--out: {out} must be a .csv file")
+    if out.exists() and not args.force:
+        raise CLIError(f"--out: {out} exists; pass --force to replace it")
+    if args.lookahead is not None and args.lookahead < 0:
+        raise CLIError(f"--lookahead: must be a number of frames >= 0, got {args.lookahead}")
+    streams = None
+    if args.streams is not None:
+        streams = tuple(s.strip() for s in args.streams.split(",") if s.strip())
+        if not streams:
+            raise CLIError(f"--streams: {args.streams!r} names no stream (e.g. vis, or vis,kin)")
+    with warnings.catch_warnings(record=True) as caught:  # said below, one line each
+        warnings.simplefilter("always")
+        # psi_<stream> arrays are the streams a session carries for predict: not news here
+        warnings.filterwarnings("ignore", r".*unknown key\(s\) \['psi_\w+'(, 'psi_\w+')*\] kept", DatasetWarning)
+        if is_export(args.model_path):
+            target = find_exported(args.model_path, args.model, args.lookahead)
+        elif args.model is not None or args.lookahead is not None:
+            raise CLIError(
+                f"--model/--lookahead pick a model from an export folder's manifest.json; {args.model_path}"
+                " is not an export folder"
+            )
+        else:
+            target = args.model_path
+        if args.session.is_dir():
+            ds = load_dataset(args.session)
+            names = [s.name for s in ds.sessions]
+            if args.session_name is not None:
+                if args.session_name not in names:
+                    raise CLIError(
+                        f"--session: no session {args.session_name!r} in {args.session}; it has {', '.join(names)}"
+                    )
+                session = ds[args.session_name]
+            elif len(names) == 1:
+                session = ds.sessions[0]
+            else:
+                raise CLIError(f"--session: {args.session} holds {len(names)} sessions; name one of {', '.join(names)}")
+        else:
+            if args.session_name is not None:
+                raise CLIError(f"--session: names a session of a dataset folder; {args.session} is a session file")
+            session = load_session(args.session)
+        session = _time_range(session, args.start, args.stop)
+        pred = predict_session(target, session, streams)
+    for w in caught:
+        print(f"{PROG}: warning: {w.message}", file=sys.stderr)
+    write_predictions(
+        out, pred.t, pred.psi_hat, pred.variance if pred.has_variance else None,
+        model=pred.model, lookahead=pred.lookahead, fps=pred.fps,
+    )  # fmt: skip
+    ahead = f" ({1000 * pred.lookahead / pred.fps:.0f} ms)" if pred.fps else ""
+    missing = int(np.isnan(pred.psi_hat).sum())
+    print(
+        f"wrote {out}: {len(pred.t)} frames of session {pred.session!r}; {pred.model} ({pred.cls}) on"
+        f" {','.join(pred.streams)}, {pred.lookahead} frames ahead{ahead}"
+        + (", with its variance" if pred.has_variance else "")
+        + (f"; {missing} frames without a forecast" if missing else "")
+    )
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -526,6 +735,22 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--force", action="store_true", help="replace --out if it exists")
     ev.set_defaults(func=_cmd_extract_video)
 
+    rs = sub.add_parser(
+        "resample",
+        help="put a dataset or a session on a new uniform frame clock",
+        description="Resample every session onto t[0] + k/F up to its last frame (nothing extrapolated):"
+        " psi and psi_vis linearly interpolated and NaN inside gaps of the old clock (two frames more"
+        " than 1.5 median periods apart); glove and Allegro joints interpolated, held inside gaps.",
+    )
+    rs.add_argument("input", type=Path, metavar="DATASET|SESSION", help="dataset folder or a .npz/.csv session")
+    rs.add_argument("--fps", type=float, required=True, help="the new frame rate, Hz")
+    rs.add_argument(
+        "--out", type=Path, required=True,
+        help="dataset folder to write (for a DATASET) or a session file of the same kind (for a SESSION)",
+    )
+    rs.add_argument("--force", action="store_true", help="replace --out if it exists")
+    rs.set_defaults(func=_cmd_resample)
+
     evl = sub.add_parser(
         "evaluate",
         help="fit, score and time every model on a dataset; write the report",
@@ -545,6 +770,38 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_run_options(run, "report")
     run.set_defaults(func=_cmd_run)
+
+    pr = sub.add_parser(
+        "predict",
+        help="apply a saved (e.g. --export-ed) predictor to a session; write its forecasts as CSV",
+        description="psi m frames ahead (and its variance, where the model gives one) at every frame of"
+        " a session, by a saved predictor: a filter's .json, a network's checkpoint, a composite's"
+        " folder, or one model of an export folder (--model). The vis stream is the session's psi_vis;"
+        " kin and fk must be in the session's .npz as arrays psi_kin / psi_fk.",
+    )
+    pr.add_argument("model_path", type=Path, metavar="MODEL_PATH", help="a saved predictor, or an export folder")
+    pr.add_argument("session", type=Path, metavar="SESSION", help="a .npz/.csv session, or a dataset folder")
+    pr.add_argument("--out", type=Path, required=True, help="CSV to write (t, psi_hat[, psi_hat_var])")
+    pr.add_argument("--model", metavar="NAME/stream", help="the model of an export folder (e.g. KalmanCV/vis)")
+    pr.add_argument(
+        "--lookahead", type=int, metavar="M", help="its lookahead, where the export holds it at several"
+    )
+    pr.add_argument(
+        "--session", dest="session_name", metavar="NAME", help="the session of a dataset folder"
+    )
+    pr.add_argument(
+        "--streams", metavar="S[,S]",
+        help="the session streams the model reads, in order (vis, kin, fk), for a model saved by itself",
+    )
+    pr.add_argument(
+        "--start", type=float, metavar="T0",
+        help="predict only the frames from time T0 (s) on; the model starts afresh there (default: the first frame)",
+    )
+    pr.add_argument(
+        "--stop", type=float, metavar="T1", help="... up to time T1 (s) inclusive (default: the last frame)"
+    )
+    pr.add_argument("--force", action="store_true", help="replace --out if it exists")
+    pr.set_defaults(func=_cmd_predict)
     return p
 
 

@@ -316,6 +316,72 @@ def _model_rows(results: Results, m: int, obj: str = "all") -> list[dict[str, st
     return out
 
 
+def _warning_lines(results: Results) -> list[dict[str, str]]:
+    """The run's warnings, as the report lists them (code, subject, sentence)."""
+    return [
+        {"code": str(w.get("code", "")), "subject": str(w.get("subject", "")), "message": str(w.get("message", ""))}
+        for w in results.warnings
+    ]
+
+
+def _fold_table(results: Results, top: int = 6) -> dict[str, Any] | None:
+    """Rolling origin: per fold, its test frames, its scored samples and the RMSE (deg) of the
+    best models at the smallest m — so a reader sees whether one fold decides everything."""
+    folds = results.sections.get("folds")
+    if not folds:
+        return None
+    m = min((int(k) for k in results.statistics if results.statistics[k]), default=None)
+    if m is None:
+        return None
+    keys = [f"{r['model']}/{r['stream']}" for r in results.table(m)][:top]
+    rows = []
+    for f in folds["per_fold"]:
+        mse = f["mse"].get(str(m), {})
+        rows.append(
+            {
+                "fold": str(f["fold"]),
+                "frames": str(f["test_frames"]),
+                "n": str(f["n"].get(str(m), 0)),
+                "cells": [_fmt(math.degrees(math.sqrt(mse[k])), ".3f") if k in mse else "–" for k in keys],
+            }
+        )
+    return {"m": m, "keys": keys, "rows": rows, "k": folds["k"], "requested": folds.get("requested", folds["k"])}
+
+
+def _training_rows(results: Results) -> list[dict[str, str]]:
+    """How far each network trained: steps, epochs, why it stopped, its validation MSE beside
+    persistence's on the same windows."""
+    out = []
+    for key, by_m in sorted(results.sections.get("training", {}).items()):
+        for m, t in sorted(by_m.items(), key=lambda kv: int(kv[0])):
+            vm, vp = t.get("val_mse"), t.get("val_mse_persistence")
+            out.append(
+                {
+                    "model": key,
+                    "m": m,
+                    "steps": _fmt(t.get("steps")),
+                    "epochs": _fmt(t.get("epochs"), ".1f"),
+                    "stop": str(t.get("stop_reason", "–")),
+                    "best_val": _fmt(t.get("best_val_loss"), ".3g"),
+                    "val_rmse": _fmt(math.degrees(math.sqrt(vm)), ".3f") if isinstance(vm, (int, float)) else "–",
+                    "pers_rmse": _fmt(math.degrees(math.sqrt(vp)), ".3f") if isinstance(vp, (int, float)) else "–",
+                    "converged": "yes" if t.get("converged") else "no",
+                }
+            )
+    return out
+
+
+def _split_line(ds: dict[str, Any]) -> str:
+    if ds["split"] == "cv":
+        text = f"cv (rolling origin, {ds.get('folds')} folds), gap {ds['gap']} frames; test frames over all folds {ds['frames']['test']}"
+    elif ds["split"] == "time":
+        text = f"time (0.8 / 0.1 / 0.1), gap {ds['gap']} frames; frames per part {ds['frames']}"
+    else:
+        text = f"{ds['split']}, gap {ds['gap']} frames; frames per part {ds['frames']}"
+    reason = ds.get("split_reason")
+    return f"{text} — {reason}" if reason else text
+
+
 def _timing_rows(results: Results) -> list[dict[str, str]]:
     m = min((r["lookahead"] for r in results.rows), default=None)
     out = []
@@ -343,6 +409,9 @@ def _markdown(ctx: dict[str, Any]) -> str:
 
     L = [f"# teleop-intent report: {_md(ctx['dataset']['name'])}", ""]
     L += [f"- {_md(k)}: {_md(v)}" for k, v in ctx["summary"]]
+    if ctx["warnings"]:
+        L += ["", "## Warnings", ""]
+        L += [f"- **{_md(w['code'])}** ({_md(w['subject'])}): {_md(w['message'])}" for w in ctx["warnings"]]
     L += ["", "## Verdict", ""] + [f"- {_md(s)}" for s in ctx["verdict"]]
     L += [
         "",
@@ -382,6 +451,28 @@ def _markdown(ctx: dict[str, Any]) -> str:
             )
             for r in block["rows"]
         ]
+    ft = ctx["folds"]
+    if ft:
+        L += [
+            "",
+            f"## Rolling-origin folds ({ft['k']} of {ft['requested']} fit): RMSE (deg) per fold at m = {ft['m']}",
+            "",
+            row("fold", "test frames", "n", *ft["keys"]),
+            "|" + "---|" * (3 + len(ft["keys"])),
+        ]
+        L += [row(r["fold"], r["frames"], r["n"], *r["cells"]) for r in ft["rows"]]
+    if ctx["training"]:
+        L += [
+            "",
+            "## Training of the networks (validation RMSE beside persistence's on the same windows)",
+            "",
+            "| model | m | steps | epochs | stopped | best val loss | val RMSE (deg) | persistence (deg) | converged |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        L += [
+            row(r["model"], r["m"], r["steps"], r["epochs"], r["stop"], r["best_val"], r["val_rmse"], r["pers_rmse"], r["converged"])
+            for r in ctx["training"]
+        ]
     L += [
         "",
         "## Timing (per step through `step`, batch 1, one thread)",
@@ -416,7 +507,7 @@ def _context(results: Results, figs: dict[str, bytes]) -> dict[str, Any]:
             "dataset",
             f"{ds['name']} — {ds['task_sessions']} task sessions of {ds['sessions']}, objects {', '.join(ds['objects'])}, {fps:g} fps",
         ),
-        ("split", f"{ds['split']} (0.8 / 0.1 / 0.1), gap {ds['gap']} frames; frames per part {ds['frames']}"),
+        ("split", _split_line(ds)),
         ("test data", ds["test_dataset"] or "the test part of the same dataset"),
         ("scoring window W", f"{results.window} frames (every model scored on the same samples)"),
         ("preset / seed", f"{results.config['preset']} / {results.config['seed']}"),
@@ -446,6 +537,9 @@ def _context(results: Results, figs: dict[str, bytes]) -> dict[str, Any]:
         "verdict": verdict(results),
         "paper": _paper_table(results),
         "ensembles": _ensemble_lines(results),
+        "warnings": _warning_lines(results),
+        "folds": _fold_table(results),
+        "training": _training_rows(results),
         "tables": tables,
         "per_object": per_object,
         "per_object_m": m0,

@@ -31,7 +31,7 @@ from evaluation import metrics
 from evaluation.dataset import Dataset, Session
 from evaluation.registry import Family, ModelSpec, default_specs
 from evaluation.scoring import aligned_targets, scored_mask
-from evaluation.splits import Split, SplitMode, split_sessions, train_val_split
+from evaluation.splits import Split, SplitMode, rolling_origin_splits, split_sessions, train_val_split
 from evaluation.streams import StreamSet, build_streams
 from evaluation.timing import machine_info, time_predictor
 
@@ -66,7 +66,13 @@ class RunConfig:
     seed : int
         Seed of every random choice (splits, training, bootstrap).
     split : str
-        ``time`` (chronological 0.8/0.1/0.1 inside each session, the paper's) or ``session``.
+        ``time`` (chronological 0.8/0.1/0.1 inside each session, the paper's), ``session``
+        (whole sessions per part), ``cv`` (rolling origin: ``folds`` folds, every model refitted
+        per fold, the folds' test predictions pooled) or ``auto`` (the default): ``time`` where
+        its test part holds at least ``AUTO_MIN_SCORED`` scorable samples at the largest m,
+        ``cv`` otherwise — the report says which and why.
+    folds : int
+        K, the folds of ``cv`` (each session cut in time into K + 1 blocks).
     window : int
         Lower bound of W, the scoring rule's window (frames); W is the larger of this and the
         longest input window of any model in the run. 20 = the paper's kinaesthetic window.
@@ -91,7 +97,8 @@ class RunConfig:
     lookaheads: tuple[int, ...] = (1, 2, 3, 5, 10)
     models: tuple[str, ...] = ()
     seed: int = 0
-    split: str = "time"
+    split: str = "auto"
+    folds: int = 5
     window: int = 20
     bootstrap_reps: int = 500
     mcs_size: float = 0.05
@@ -107,7 +114,10 @@ class RunConfig:
         if not la or any(m < 1 for m in la):
             raise ValueError(f"lookaheads must be integers >= 1, got {self.lookaheads}")
         object.__setattr__(self, "lookaheads", tuple(sorted(set(la))))
-        SplitMode(self.split)
+        if self.split != "auto":
+            SplitMode(self.split)
+        if int(self.folds) != self.folds or self.folds < 2:
+            raise ValueError(f"folds must be an integer >= 2, got {self.folds!r}")
         if self.window < 1:
             raise ValueError(f"window must be >= 1, got {self.window}")
         if self.bootstrap_reps < 50:
@@ -167,6 +177,14 @@ class Results:
     sections: dict[str, Any] = field(default_factory=dict)
     traces: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
+    #: The fitted predictors of the last fold, by (``Model/stream``, m): what ``--export``
+    #: writes. Not part of ``results.json``.
+    fitted: dict[tuple[str, int], Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def warnings(self) -> list[dict[str, str]]:
+        """The run's warnings (``evaluation.diagnostics``): where a number means little."""
+        return list(self.sections.get("warnings", []))
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -360,7 +378,13 @@ def _run(
     config = config or RunConfig()
     log = progress if callable(progress) else _Progress(bool(progress))
     t_start = time.perf_counter()
-    fps = dataset.fps
+    task = _task_sessions(dataset)
+    if not task:
+        raise ValueError(f"dataset {dataset.name!r} has no session with a finite reference psi")
+    test_task = _task_sessions(test_dataset) if test_dataset is not None else None
+    if test_dataset is not None and not test_task:
+        raise ValueError(f"--test dataset {test_dataset.name!r} has no session with a finite psi")
+    fps = _frame_rate(dataset, test_dataset)
     context: dict[str, Any] = {
         "preset": config.preset,
         "seed": config.seed,
@@ -373,12 +397,6 @@ def _run(
     specs = _selected(specs + list(extra_specs), config.models)
     skipped = [{"model": k, "stream": "-", "reason": v} for k, v in missing.items()]
 
-    task = _task_sessions(dataset)
-    if not task:
-        raise ValueError(f"dataset {dataset.name!r} has no session with a finite reference psi")
-    test_task = _task_sessions(test_dataset) if test_dataset is not None else None
-    if test_dataset is not None and not test_task:
-        raise ValueError(f"--test dataset {test_dataset.name!r} has no session with a finite psi")
     delays, delay_source = _delays(config, test_task if test_task is not None else task)
     delay_m = sorted({max(1, math.ceil(d / 1000.0 * fps - 1e-9)) for d in delays})
     lookaheads = tuple(sorted(set(config.lookaheads) | set(delay_m)))
@@ -390,15 +408,27 @@ def _run(
         else {1, *delay_m}
     )
     W = max([config.window] + [s.window for s in specs])
-    split = _make_split(task, test_task, config, W, max(lookaheads))
-    log(f"split ({split.mode.value}): {split.summary()} frames; gap {split.gap}; W = {W}; lookaheads {lookaheads}")
+    splits, split_reason = _make_splits(task, test_task, config, W, max(lookaheads))
+    cv = splits[0].mode is SplitMode.CV
+    log(f"split: {split_reason}")
+    log(
+        f"split ({splits[0].mode.value}): {_frames(splits, W)} frames; gap {splits[0].gap}; W = {W};"
+        f" lookaheads {lookaheads}"
+    )
 
-    where["stage"] = "building the observation streams (fitting the kinaesthetic regressor)"
-    with _stage(ckdir, "streams", resume):
-        streams = build_streams(split, kin_factory=context.get("kin_factory"), log=log)
-    for k, why in streams.skipped.items():
+    # the observation streams of every fold (the stream models are refitted per fold)
+    fold_streams: list[StreamSet] = []
+    for split in splits:
+        where["stage"] = "building the observation streams (fitting the kinaesthetic regressor)"
+        with _stage(ckdir, f"fold{split.fold}-streams" if cv else "streams", resume):
+            fold_streams.append(build_streams(split, kin_factory=context.get("kin_factory"), log=log))
+    stream_skipped: dict[str, str] = {}
+    for f, st in enumerate(fold_streams):
+        for k, why in st.skipped.items():
+            stream_skipped.setdefault(k, why if not cv else f"{why} (fold {splits[f].fold})")
+    for k, why in stream_skipped.items():
         skipped.append({"model": "(stream)", "stream": k, "reason": why})
-    avail = set(streams.streams)
+    avail = set.intersection(*(set(st.streams) for st in fold_streams))
     runnable = []
     for spec in specs:
         lacking = [c for c in spec.inputs if c not in avail]
@@ -412,104 +442,150 @@ def _run(
         raise ValueError("no model can run on this dataset: " + "; ".join(s["reason"] for s in skipped))
     used = sorted({c for s in runnable for c in s.inputs}, key=("vis", "kin", "fk").index)
 
-    # the one common sample set per test session and lookahead
-    masks = {m: [scored_mask(s.psi, s.select(*used).z, W, m) for s in streams.test] for m in lookaheads}
-    psi_range = _train_range(streams)
+    # the one common sample set per fold, test session and lookahead
+    masks = [
+        {m: [scored_mask(s.psi, s.select(*used).z, W, m) for s in st.test] for m in lookaheads} for st in fold_streams
+    ]
+    final = fold_streams[-1]  # the last fold: the most training data, the models that are exported
+    psi_range = _train_range(final)
+
+    plan = [spec for spec in runnable]
+    per_fold_fits = sum(1 for m in lookaheads for spec in plan if spec.family is not Family.LEARNED or m in learned_m)
+    total = per_fold_fits * len(splits)
+    where["total"] = total
+    outs: dict[tuple[int, str], list[_FoldOut]] = {}  # (m, key) -> one entry per fold
+    failed: dict[tuple[int, str], str] = {}
+    last_pred: dict[tuple[int, str], Any] = {}
+    fit_times: dict[tuple[int, str], list[float]] = {}
+    training: dict[str, dict[str, Any]] = {}
+    ensembles: dict[str, dict[str, Any]] = {}  # m -> ensemble key -> its fitted weights (last fold)
+    k = 0
+    for f, (split, streams) in enumerate(zip(splits, fold_streams)):
+        context["fitted"] = {}
+        fitted_once: dict[str, tuple[Any, float]] = {}  # key -> (predictor fitted at the first m, its fit time)
+        fold_tag = f"fold {split.fold}/{len(splits)} " if cv else ""
+        for m in lookaheads:
+            for spec in runnable:
+                if spec.family is Family.LEARNED and m not in learned_m:
+                    continue
+                if (m, spec.key) in failed:
+                    k += 1
+                    continue
+                where.update(stage=f"fitting {spec.key} at m={m}" + (f" (fold {split.fold})" if cv else ""), done=k)
+                k += 1
+                doing = f"{spec.key} (fitted once)" if spec.key in fitted_once else f"fitting {spec.key}"
+                log(f"[{k}/{total}] {fold_tag}m={m}: {doing}")
+                train = [s.select(*spec.inputs) for s in streams.train]
+                val = [s.select(*spec.inputs) for s in streams.val]
+                t0 = time.perf_counter()
+                where_fold = f" (fold {split.fold})" if cv else ""
+                try:
+                    if spec.key in fitted_once:  # the same parameters at every m: a copy, not a refit
+                        first, fit_s = fitted_once[spec.key]
+                        pred = copy.deepcopy(first)
+                        pred.lookahead = m
+                    else:
+                        pred = spec.build(m, context)
+                        stage_name = f"fold{split.fold}-{spec.key}-m{m}" if cv else f"{spec.key}-m{m}"
+                        with _stage(ckdir, stage_name, resume):
+                            pred.fit(train, val)
+                except ValueError as exc:
+                    from models.resume import ResumeError
+
+                    if isinstance(exc, ResumeError):  # the user's --resume cannot go on: stop
+                        raise
+                    failed[(m, spec.key)] = f"fit failed at m={m}{where_fold}: {exc}"
+                    continue
+                except Exception as exc:  # a model that cannot be fitted is reported, not fatal
+                    failed[(m, spec.key)] = f"fit failed at m={m}{where_fold}: {exc}"
+                    continue
+                if spec.key not in fitted_once:
+                    fit_s = time.perf_counter() - t0
+                    if spec.fit_once:
+                        fitted_once[spec.key] = (pred, fit_s)
+                context["fitted"][(spec.key, m)] = pred
+                out = _predict_fold(pred, spec, streams, masks[f][m], m, f)
+                if isinstance(out, str):
+                    failed[(m, spec.key)] = out + where_fold
+                    continue
+                outs.setdefault((m, spec.key), []).append(out)
+                fit_times.setdefault((m, spec.key), []).append(fit_s)
+                last_pred[(m, spec.key)] = pred
+                summary = getattr(pred, "training_summary", None)
+                if callable(summary) and spec.family is Family.LEARNED:
+                    try:
+                        doc = summary()
+                    except Exception:  # a model without a training record has no summary
+                        doc = None
+                    if doc is not None:
+                        entry = training.setdefault(spec.key, {}).setdefault(str(m), {})
+                        entry.update(doc)
+                        if cv:
+                            entry.setdefault("per_fold", []).append({"fold": split.fold, **_fold_summary(doc)})
+                if f == len(splits) - 1 and getattr(pred, "coef_", None) is not None and callable(
+                    getattr(pred, "weights", None)
+                ):  # a stacking ensemble: the weights it fitted, for the report to show
+                    ensembles.setdefault(str(m), {})[spec.key] = {"weights": pred.weights(), "n_fit": int(pred.n_fit_)}
+    fitted_final = dict(context["fitted"])
 
     rows: list[dict[str, Any]] = []
     statistics: dict[str, Any] = {}
-    errors_at: dict[int, dict[str, NDArray[np.float64]]] = {}
     traces: dict[str, Any] = {}
-    ensembles: dict[str, dict[str, Any]] = {}  # m -> ensemble key -> its fitted weights
-    plan = [(m, spec) for m in lookaheads for spec in runnable if spec.family is not Family.LEARNED or m in learned_m]
-    total = len(plan)
-    where["total"] = total
-    fitted_once: dict[str, tuple[Any, float]] = {}  # key -> (predictor fitted at the first m, its fit time)
-    k = 0
+    fold_table: list[dict[str, Any]] = [
+        {"fold": sp.fold, "sessions": len(sp.test), "test_frames": _frames([sp], W)["test"], "n": {}, "mse": {}}
+        for sp in splits
+    ]
+    where.update(stage="scoring and timing", done=k)
     for m in lookaheads:
         errs: dict[str, NDArray[np.float64]] = {}
-        per_obj_err: dict[str, dict[str, NDArray[np.float64]]] = {}
+        segs: dict[str, NDArray[np.int64]] = {}
+        per_obj: dict[str, dict[str, tuple[NDArray[np.float64], NDArray[np.int64]]]] = {}
         info: dict[str, dict[str, Any]] = {}
         for spec in runnable:
+            key = (m, spec.key)
             if spec.family is Family.LEARNED and m not in learned_m:
                 continue
-            where.update(stage=f"fitting {spec.key} at m={m}", done=k)
-            k += 1
-            doing = f"{spec.key} (fitted once)" if spec.key in fitted_once else f"fitting {spec.key}"
-            log(f"[{k}/{total}] m={m}: {doing}")
-            train = [s.select(*spec.inputs) for s in streams.train]
-            val = [s.select(*spec.inputs) for s in streams.val]
-            t0 = time.perf_counter()
-            try:
-                if spec.key in fitted_once:  # the same parameters at every m: a copy, not a refit
-                    first, fit_s = fitted_once[spec.key]
-                    pred = copy.deepcopy(first)
-                    pred.lookahead = m
-                else:
-                    pred = spec.build(m, context)
-                    with _stage(ckdir, f"{spec.key}-m{m}", resume):
-                        pred.fit(train, val)
-            except ValueError as exc:
-                from models.resume import ResumeError
-
-                if isinstance(exc, ResumeError):  # the user's --resume cannot go on: stop
-                    raise
-                skipped.append({"model": spec.name, "stream": spec.stream, "reason": f"fit failed at m={m}: {exc}"})
+            if key in failed or len(outs.get(key, [])) != len(splits):
+                reason = failed.get(key, f"not fitted in every fold at m={m}")
+                skipped.append({"model": spec.name, "stream": spec.stream, "reason": reason})
                 continue
-            except Exception as exc:  # a model that cannot be fitted is reported, not fatal
-                skipped.append({"model": spec.name, "stream": spec.stream, "reason": f"fit failed at m={m}: {exc}"})
-                continue
-            if spec.key not in fitted_once:
-                fit_s = time.perf_counter() - t0
-                if spec.fit_once:
-                    fitted_once[spec.key] = (pred, fit_s)
-            context["fitted"][(spec.key, m)] = pred
-            if getattr(pred, "coef_", None) is not None and callable(getattr(pred, "weights", None)):
-                # a stacking ensemble: the weights it fitted, for the report to show
-                ensembles.setdefault(str(m), {})[spec.key] = {"weights": pred.weights(), "n_fit": int(pred.n_fit_)}
-            e_all, var_all, by_obj = [], [], {}
-            ok = True
-            for s, mask in zip(streams.test, masks[m]):
-                series = s.select(*spec.inputs)
-                yhat = pred.predict_series(series)
-                target = aligned_targets(s.psi, m)
-                e = (yhat - target)[mask]
-                if not np.all(np.isfinite(e)):
-                    skipped.append(
-                        {
-                            "model": spec.name,
-                            "stream": spec.stream,
-                            "reason": f"non-finite predictions on {int(np.sum(~np.isfinite(e)))}"
-                            f" scored samples at m={m}",
-                        }
-                    )
-                    ok = False
-                    break
-                e_all.append(e)
-                by_obj.setdefault(s.object, []).append(e)
-                if getattr(pred, "gives_variance", False):
-                    var_all.append(_variance_series(pred, series)[mask])
-                if s is streams.test[0]:
-                    traces.setdefault(str(m), {"session": s.name, "t": s.t, "psi": s.psi, "models": {}})
-                    traces[str(m)]["models"][spec.key] = yhat
-                    if hasattr(pred, "mode_probabilities_series"):
-                        traces[str(m)].setdefault("modes", {})[spec.key] = pred.mode_probabilities_series(series)
-            if not ok:  # skipped: no trace of it either (the first session's was kept above)
-                for part in ("models", "modes"):
-                    traces.get(str(m), {}).get(part, {}).pop(spec.key, None)
-                continue
-            e_cat = np.concatenate(e_all)
-            errs[spec.key] = e_cat
-            per_obj_err[spec.key] = {o: np.concatenate(v) for o, v in by_obj.items()}
-            timing = time_predictor(pred, streams.test[0].select(*spec.inputs), max_steps=config.timing_steps)
+            fo = outs[key]
+            errs[spec.key] = np.concatenate([o.errors for o in fo])
+            segs[spec.key] = np.concatenate([o.segments for o in fo])
+            by_obj: dict[str, list[tuple[NDArray, NDArray]]] = {}
+            for o in fo:
+                for obj, e, sg in o.by_object:
+                    by_obj.setdefault(obj, []).append((e, sg))
+            per_obj[spec.key] = {
+                obj: (np.concatenate([e for e, _ in v]), np.concatenate([sg for _, sg in v]))
+                for obj, v in by_obj.items()
+            }
+            for sp_i, o in enumerate(fo):
+                fold_table[sp_i]["n"][str(m)] = int(o.errors.size)
+                fold_table[sp_i]["mse"].setdefault(str(m), {})[spec.key] = float(np.mean(o.errors**2))
+            trace = _trace(fo)
+            if trace is not None:
+                tr = traces.setdefault(
+                    str(m), {"session": trace["session"], "t": trace["t"], "psi": trace["psi"], "models": {}}
+                )
+                tr["models"][spec.key] = trace["yhat"]
+                if trace.get("modes") is not None:
+                    tr.setdefault("modes", {})[spec.key] = trace["modes"]
+            pred = last_pred[key]
+            timing = time_predictor(pred, [s.select(*spec.inputs) for s in final.test], max_steps=config.timing_steps)
             cov = math.nan
-            if var_all:
-                v = np.concatenate(var_all)
-                cov = metrics.coverage(np.zeros_like(e_cat), e_cat, v)
-            info[spec.key] = {"spec": spec, "fit_s": fit_s, "timing": timing, "params": _params(pred), "coverage": cov}
-        errors_at[m] = errs
-        rows += _rows_for(m, errs, per_obj_err, info, psi_range, config)
-        statistics[str(m)] = _statistics(m, errs, info, config)
+            if all(o.variance is not None for o in fo):
+                v = np.concatenate([o.variance for o in fo])
+                cov = metrics.coverage(np.zeros_like(errs[spec.key]), errs[spec.key], v)
+            info[spec.key] = {
+                "spec": spec,
+                "fit_s": float(np.mean(fit_times[key])),
+                "timing": timing,
+                "params": _params(pred),
+                "coverage": cov,
+            }
+        rows += _rows_for(m, errs, segs, per_obj, info, psi_range, config)
+        statistics[str(m)] = _statistics(m, errs, segs, info, config)
 
     where.update(stage="comparing the glove-to-Allegro mappings", done=k)
     with _stage(ckdir, "mapping", resume):
@@ -519,7 +595,11 @@ def _run(
         "mapping": mapping,
         "learned_lookaheads": sorted(learned_m & set(lookaheads)),
         "ensembles": ensembles or None,
+        "training": training or None,
+        "folds": {"k": len(splits), "requested": config.folds, "per_fold": fold_table} if cv else None,
     }
+    test_parts = [s for st in fold_streams for s in st.test]
+    m_top = max(lookaheads)
     results = Results(
         config=asdict(config) | {"lookaheads_run": list(lookaheads)},
         dataset={
@@ -528,11 +608,15 @@ def _run(
             "sessions": len(dataset),
             "task_sessions": len(task),
             "objects": sorted({s.object for s in task}),
-            "split": split.mode.value,
-            "gap": split.gap,
-            "frames": split.summary(),
+            "split": splits[0].mode.value,
+            "split_reason": split_reason,
+            "folds": len(splits) if cv else None,
+            "gap": splits[0].gap,
+            "frames": _frames(splits, W),
             "test_dataset": None if test_dataset is None else test_dataset.name,
             "psi_train_range": psi_range,
+            "final_test": [_final_test(s, W) for s in final.test],
+            "test_psi": _test_psi(test_parts, [mk for fm in masks for mk in fm[m_top]], m_top),
         },
         window=W,
         machine=machine_info(),
@@ -541,32 +625,217 @@ def _run(
         statistics=statistics,
         delay=_delay_table(delays, delay_source, fps, rows),
         streams={
-            "available": list(streams.streams),
+            "available": [k for k in final.streams if k in avail],
             "used": used,
-            "skipped": streams.skipped,
-            "fit_s": streams.fit_s,
-            "accuracy": _stream_accuracy(streams),
+            "skipped": stream_skipped,
+            "fit_s": final.fit_s,
+            "accuracy": _stream_accuracy(fold_streams),
         },
         traces=traces,
         sections={k: v for k, v in sections.items() if v is not None},
     )
+    scored = {(f"{r['model']}/{r['stream']}", r["lookahead"]) for r in rows}
+    results.fitted = {key: pred for key, pred in fitted_final.items() if key in scored}
     results.wall_s = time.perf_counter() - t_start
+    results.sections["warnings"] = _warnings(results)
     return results
 
 
-def _make_split(task: list[Session], test_task: list[Session] | None, config: RunConfig, W: int, m_max: int) -> Split:
-    if test_task is None:
-        try:
-            return split_sessions(task, config.split, window=W, lookahead=m_max, seed=config.seed)
-        except ValueError as exc:
-            if config.split != "time" or len(task) < 3:
-                raise
-            # sessions too short to cut in time: whole sessions per part instead (stated)
-            warnings.warn(f"{exc}; splitting by whole sessions instead", RuntimeWarning, stacklevel=3)
-            return split_sessions(task, "session", window=W, lookahead=m_max, seed=config.seed)
-    # train/val from the first dataset (chronological 0.9 / 0.1 with the gap), test = all of the second
-    train, val = train_val_split(task, window=W, lookahead=m_max)
-    return Split(train, val, tuple(test_task), SplitMode.TIME, W + m_max)
+@dataclass
+class _FoldOut:
+    """One model's test predictions in one fold: errors on the scored samples, pooled later."""
+
+    errors: NDArray[np.float64]  # (n,) over the fold's test sessions, in order
+    segments: NDArray[np.int64]  # (n,) a label per (fold, test session): no bootstrap block spans two
+    by_object: list[tuple[str, NDArray[np.float64], NDArray[np.int64]]]
+    variance: NDArray[np.float64] | None
+    trace: dict[str, Any]  # the first test session's full prediction, for the figures
+
+
+def _predict_fold(pred: Any, spec: ModelSpec, streams: StreamSet, masks: list, m: int, fold: int) -> _FoldOut | str:
+    """Predict every test session of a fold; the errors on the scored samples (or why not)."""
+    e_all, s_all, v_all, by_obj = [], [], [], []
+    trace: dict[str, Any] = {}
+    for i, (s, mask) in enumerate(zip(streams.test, masks)):
+        series = s.select(*spec.inputs)
+        yhat = pred.predict_series(series)
+        e = (yhat - aligned_targets(s.psi, m))[mask]
+        if not np.all(np.isfinite(e)):
+            return f"non-finite predictions on {int(np.sum(~np.isfinite(e)))} scored samples at m={m}"
+        label = np.full(e.size, fold * 100_000 + i, dtype=np.int64)
+        e_all.append(e)
+        s_all.append(label)
+        by_obj.append((s.object, e, label))
+        if getattr(pred, "gives_variance", False):
+            v_all.append(_variance_series(pred, series)[mask])
+        if i == 0:
+            trace = {"session": s.name, "t": s.t, "psi": s.psi, "yhat": yhat}
+            if hasattr(pred, "mode_probabilities_series"):
+                trace["modes"] = pred.mode_probabilities_series(series)
+    return _FoldOut(
+        errors=np.concatenate(e_all),
+        segments=np.concatenate(s_all),
+        by_object=by_obj,
+        variance=np.concatenate(v_all) if v_all else None,
+        trace=trace,
+    )
+
+
+def _base_name(name: str) -> str:
+    return name.split("[", 1)[0]
+
+
+def _trace(folds: list[_FoldOut]) -> dict[str, Any] | None:
+    """The first test session's predictions; under rolling origin, the test blocks of that
+    session in every fold, one after another (a NaN frame between blocks breaks the lines)."""
+    parts = [o.trace for o in folds if o.trace]
+    if not parts:
+        return None
+    base = _base_name(parts[0]["session"])
+    parts = [p for p in parts if _base_name(p["session"]) == base]
+    if len(parts) == 1:
+        return parts[0]
+    out: dict[str, list[Any]] = {"t": [], "psi": [], "yhat": [], "modes": []}
+    for i, p in enumerate(parts):
+        if i:  # one NaN frame half-way between two blocks
+            out["t"].append(np.array([(out["t"][-1][-1] + p["t"][0]) / 2]))
+            out["psi"].append(np.array([np.nan]))
+            out["yhat"].append(np.array([np.nan]))
+            if p.get("modes") is not None:
+                out["modes"].append(np.full((1, p["modes"].shape[1]), np.nan))
+        out["t"].append(p["t"])
+        out["psi"].append(p["psi"])
+        out["yhat"].append(p["yhat"])
+        if p.get("modes") is not None:
+            out["modes"].append(p["modes"])
+    return {
+        "session": base,
+        "t": np.concatenate(out["t"]),
+        "psi": np.concatenate(out["psi"]),
+        "yhat": np.concatenate(out["yhat"]),
+        "modes": np.concatenate(out["modes"]) if out["modes"] else None,
+    }
+
+
+def _final_test(s: Series, W: int) -> dict[str, Any]:
+    """Where the last fold's test part of one session lies (s): what ``predict --start/--stop``
+    needs to reproduce the exported models' scores on it."""
+    return {
+        "session": _base_name(s.name),
+        "t_start": float(s.t[0]),
+        "t_stop": float(s.t[-1]),
+        "scored_from": float(s.t[min(W - 1, len(s) - 1)]),
+    }
+
+
+def _fold_summary(doc: Mapping[str, Any]) -> dict[str, Any]:
+    keep = ("steps", "stop_reason", "converged", "val_mse", "val_mse_persistence")
+    return {k: doc.get(k) for k in keep}
+
+
+def _frames(splits: Sequence[Split], W: int) -> dict[str, int]:
+    """Frames per part: train and validation of the last fold, the test frames of every fold
+    (under rolling origin without the W − 1 frames of input context each test part starts with)."""
+    last = splits[-1].summary()
+    context = sum(W - 1 for sp in splits for _ in sp.test) if splits[0].mode is SplitMode.CV else 0
+    return {"train": last["train"], "val": last["val"], "test": sum(sp.summary()["test"] for sp in splits) - context}
+
+
+def _test_psi(parts: Sequence[Series], masks: Sequence[NDArray[np.bool_]], m: int) -> dict[str, Any]:
+    """How much ψ moves in the test part: over the scored targets at the largest m, the largest
+    range inside one test session (or block) and the spread about each one's own mean."""
+    ranges, dev, frames = [], [], 0
+    for s, mask in zip(parts, masks):
+        target = aligned_targets(s.psi, m)[mask]
+        if target.size == 0:
+            continue
+        frames += int(target.size)
+        ranges.append(float(np.ptp(target)))
+        dev.append(target - target.mean())
+    if not frames:
+        return {"range_rad": math.nan, "std_rad": math.nan, "frames": 0}
+    return {"range_rad": max(ranges), "std_rad": float(np.sqrt(np.mean(np.concatenate(dev) ** 2))), "frames": frames}
+
+
+def _frame_rate(dataset: Dataset, test_dataset: Dataset | None) -> float:
+    """The one frame rate of the run's sessions (train and test alike); refused if they differ."""
+    from evaluation.resample import check_frame_rates
+
+    groups = {dataset.name: dataset.sessions}
+    declared = {dataset.name: dataset.fps}
+    if test_dataset is not None:
+        name = f"--test {test_dataset.name}" if test_dataset.name != dataset.name else "--test"
+        groups[name] = test_dataset.sessions
+        declared[name] = test_dataset.fps
+    return float(check_frame_rates(groups, declared))
+
+
+#: ``split = "auto"`` keeps the time split where its test part holds at least this many scored
+#: samples at the largest lookahead; below it, rolling origin scores more of the recording.
+AUTO_MIN_SCORED = 1000
+
+
+def _scorable(sessions: Sequence[Session], W: int, m: int) -> int:
+    """Samples the scoring rule can score in these sessions at lookahead m (by ψ alone)."""
+    return int(sum(np.sum(np.isfinite(s.psi[W - 1 + m :])) for s in sessions))
+
+
+def _make_splits(
+    task: list[Session], test_task: list[Session] | None, config: RunConfig, W: int, m_max: int
+) -> tuple[list[Split], str]:
+    """The run's folds (one for ``time`` and ``session``) and a sentence saying why."""
+    mode = config.split
+    if test_task is not None:
+        if mode in ("cv", "session"):
+            raise ValueError(f"split {mode!r} cannot be used with a --test dataset (all of it is the test part)")
+        # train/val from the first dataset (chronological 0.9 / 0.1 with the gap), test = all of the second
+        train, val = train_val_split(task, window=W, lookahead=m_max)
+        split = Split(train, val, tuple(test_task), SplitMode.TIME, W + m_max)
+        return [split], "time: the test part is the --test dataset"
+    if mode == "cv":
+        folds = rolling_origin_splits(task, config.folds, window=W, lookahead=m_max)
+        return folds, f"cv: rolling origin, {len(folds)} of {config.folds} folds fit (--split cv)"
+    if mode == "session":
+        split = split_sessions(task, "session", window=W, lookahead=m_max, seed=config.seed)
+        return [split], "session (--split session)"
+    try:
+        split = split_sessions(task, "time", window=W, lookahead=m_max, seed=config.seed)
+        time_error = None
+    except ValueError as exc:
+        split, time_error = None, exc
+    if mode == "time":
+        if split is not None:
+            return [split], "time (--split time)"
+        if len(task) < 3:
+            raise time_error  # type: ignore[misc]
+        # sessions too short to cut in time: whole sessions per part instead (stated)
+        warnings.warn(f"{time_error}; splitting by whole sessions instead", RuntimeWarning, stacklevel=4)
+        return [split_sessions(task, "session", window=W, lookahead=m_max, seed=config.seed)], (
+            f"session: {time_error}"
+        )
+    # auto
+    if split is not None:
+        n = _scorable(split.test, W, m_max)
+        if n >= AUTO_MIN_SCORED:
+            return [split], (
+                f"time (auto): its test part holds {n} scorable samples at m = {m_max} (>= {AUTO_MIN_SCORED})"
+            )
+        why = f"the time split's test part would hold only {n} scorable samples at m = {m_max} (< {AUTO_MIN_SCORED})"
+    else:
+        why = f"the time split does not fit ({time_error})"
+    try:
+        folds = rolling_origin_splits(task, config.folds, window=W, lookahead=m_max)
+    except ValueError as exc:
+        if len(task) < 3:
+            raise ValueError(f"{why}, and {exc}") from None
+        return [split_sessions(task, "session", window=W, lookahead=m_max, seed=config.seed)], (
+            f"session (auto): {why}, and {exc}"
+        )
+    n_cv = sum(_scorable(sp.test, W, m_max) for sp in folds)
+    return folds, (
+        f"cv (auto): rolling origin over {len(folds)} of {config.folds} folds, {n_cv} scorable test samples"
+        f" at m = {m_max}, because {why}"
+    )
 
 
 def _train_range(streams: StreamSet) -> float:
@@ -588,24 +857,26 @@ def _variance_series(pred: Any, series: Series) -> NDArray[np.float64]:
     return out
 
 
-def _rows_for(m, errs, per_obj_err, info, psi_range, config) -> list[dict[str, Any]]:
+def _rows_for(m, errs, segs, per_obj, info, psi_range, config) -> list[dict[str, Any]]:
+    """One row per model and object (and ``all``); ``segs[key]`` labels each error's fold and
+    session, ``per_obj[key][obj]`` = (errors, labels) of one object."""
     rows = []
     for key, e in errs.items():
         spec: ModelSpec = info[key]["spec"]
         base_stream = spec.inputs[0]
         base_key = f"Persistence/{base_stream}"
-        groups = {"all": e, **{o: v for o, v in sorted(per_obj_err[key].items())}}
-        for obj, eo in groups.items():
+        groups = {"all": (e, segs[key]), **dict(sorted(per_obj[key].items()))}
+        for obj, (eo, seg) in groups.items():
             z = np.zeros_like(eo)
             mse_v = metrics.mse(z, eo)
             mae_v = metrics.mae(z, eo)
             base = errs.get(base_key)
             if base is not None:
-                b = base if obj == "all" else per_obj_err[base_key][obj]
+                b = base if obj == "all" else per_obj[base_key][obj][0]
                 sk = metrics.skill(mse_v, metrics.mse(np.zeros_like(b), b))
             else:
                 sk = math.nan
-            lo, hi = metrics.mse_interval(z, eo, reps=config.bootstrap_reps, seed=config.seed)
+            lo, hi = metrics.mse_interval(z, eo, reps=config.bootstrap_reps, seed=config.seed, segments=seg)
             t = info[key]["timing"]
             rows.append(
                 {
@@ -634,13 +905,19 @@ def _rows_for(m, errs, per_obj_err, info, psi_range, config) -> list[dict[str, A
     return rows
 
 
-def _statistics(m: int, errs: dict[str, NDArray], info: dict, config: RunConfig) -> dict[str, Any]:
+def _statistics(
+    m: int, errs: dict[str, NDArray], segs: dict[str, NDArray], info: dict, config: RunConfig
+) -> dict[str, Any]:
     if not errs:
         return {}
     keys = list(errs)
     L = np.stack([errs[k] ** 2 for k in keys], axis=1)  # (n, k) squared errors, same samples
-    out: dict[str, Any] = {"n": int(L.shape[0])}
-    mcs = metrics.model_confidence_set(L, keys, size=config.mcs_size, reps=config.bootstrap_reps, seed=config.seed)
+    seg = segs[keys[0]]  # the same samples, so the same labels, for every model
+    out: dict[str, Any] = {"n": int(L.shape[0]), "segments": int(np.unique(seg).size)}
+    mcs = metrics.model_confidence_set(
+        L, keys, size=config.mcs_size, reps=config.bootstrap_reps, seed=config.seed, segments=seg
+    )
+    out["blocks"], out["block_length"] = mcs.blocks, mcs.block_length
     out["mcs"] = {
         "included": list(mcs.included),
         "excluded": list(mcs.excluded),
@@ -654,7 +931,7 @@ def _statistics(m: int, errs: dict[str, NDArray], info: dict, config: RunConfig)
     best_c = min((k for k in keys if fam[k] is Family.CLASSICAL), key=mse_of.get, default=None)
     out["best_learned"], out["best_classical"] = best_l, best_c
     if best_l and best_c:
-        dm = metrics.diebold_mariano(errs[best_l], errs[best_c], horizon=m)
+        dm = metrics.diebold_mariano(errs[best_l], errs[best_c], horizon=m, segments=seg)
         out["dm"] = {"first": best_l, "second": best_c, **asdict(dm)}
     return out
 
@@ -690,18 +967,28 @@ def _delay_table(delays: list[float], source: str, fps: float, rows: list[dict])
     return {"source": source, "fps": fps, "entries": entries}
 
 
-def _stream_accuracy(streams: StreamSet) -> dict[str, Any]:
-    """RMSE (deg) of each observation stream against ψ on the test part (same frame)."""
+def _stream_accuracy(folds: Sequence[StreamSet]) -> dict[str, Any]:
+    """RMSE (deg) of each observation stream against ψ on the test part (same frame), over the
+    test blocks of every fold."""
     out = {}
-    for k in streams.streams:
-        e = np.concatenate([s.column(k) - s.psi for s in streams.test])
+    common = set.intersection(*(set(st.streams) for st in folds))
+    for k in [c for c in folds[-1].streams if c in common]:
+        test = [s for st in folds for s in st.test]
+        e = np.concatenate([s.column(k) - s.psi for s in test])
         e = e[np.isfinite(e)]
-        z = np.concatenate([s.column(k) for s in streams.test])
+        z = np.concatenate([s.column(k) for s in test])
         out[k] = {
             "rmse_deg": float(math.degrees(math.sqrt(np.mean(e**2)))) if e.size else math.nan,
             "missing_fraction": float(np.mean(~np.isfinite(z))),
         }
     return out
+
+
+def _warnings(results: Results) -> list[dict[str, str]]:
+    """The diagnostics of the finished run (``evaluation.diagnostics``), on its document."""
+    from evaluation.diagnostics import diagnose
+
+    return diagnose(results.to_dict())
 
 
 def _kin_factory(config: RunConfig) -> Callable[[], Any] | None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import platform
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 
@@ -83,9 +83,13 @@ def one_thread() -> Iterator[None]:
         torch.set_num_threads(before)
 
 
+#: At most this many passes over the sessions to reach ``warmup + max_steps`` steps.
+MAX_PASSES = 20
+
+
 def time_predictor(
     predictor: Predictor,
-    series: Series,
+    series: Series | Sequence[Series],
     *,
     max_steps: int = 2000,
     warmup: int = 50,
@@ -97,27 +101,41 @@ def time_predictor(
     ----------
     predictor : Predictor
         A fitted predictor; its per-session state is reset before and after.
-    series : Series
-        The session to replay (its first ``warmup + max_steps`` frames are stepped).
+    series : Series or sequence of Series
+        The session(s) to replay, one after the other (a reset at the start of each, as at the
+        start of a session), until ``warmup + max_steps`` frames are stepped; short sessions (a
+        rolling-origin test block) are replayed again, up to ``MAX_PASSES`` passes in all.
+        ``predict_series`` is timed on the longest one.
     max_steps, warmup : int
         Steps timed, and steps run untimed first.
     """
-    z = series.z if series.n_streams > 1 else series.z[:, 0]
-    n = min(len(series), warmup + max_steps)
+    parts = [series] if isinstance(series, Series) else list(series)
+    if not parts:
+        raise ValueError("time_predictor needs at least one series")
+    streams = [p.z if p.n_streams > 1 else p.z[:, 0] for p in parts]
+    need = warmup + max_steps
     with one_thread():
-        predictor.reset()
-        times = np.empty(max(0, n - warmup))
-        for k in range(n):
-            zk = z[k]
-            t0 = clock()
-            predictor.step(zk)
-            dt = clock() - t0
-            if k >= warmup:
-                times[k - warmup] = dt
+        times = []
+        k = 0
+        for _ in range(MAX_PASSES):
+            for z in streams:
+                predictor.reset()
+                for zk in z[: need - k]:
+                    t0 = clock()
+                    predictor.step(zk)
+                    dt = clock() - t0
+                    if k >= warmup:
+                        times.append(dt)
+                    k += 1
+            if k >= need:
+                break
+        longest = max(parts, key=len)
         t0 = time.perf_counter()
-        predictor.predict_series(series)
+        predictor.predict_series(longest)
         elapsed = time.perf_counter() - t0
         predictor.reset()
+        series = longest
+    times = np.asarray(times, dtype=np.float64)
     us = times / 1e3
     return StepTiming(
         step_us_p50=float(np.percentile(us, 50)) if us.size else float("nan"),

@@ -40,7 +40,7 @@ def make_dataset(name: str = "tiny", n_sessions: int = 4, seed: int = 0, n: int 
     return Dataset(name, 30.0, tuple(sessions))
 
 
-FAST = dict(preset="quick", lookaheads=(1, 2), bootstrap_reps=60, timing_steps=100)
+FAST = dict(preset="quick", lookaheads=(1, 2), bootstrap_reps=60, timing_steps=100, split="time")
 CLASSICAL = ("Persistence", "KalmanCV", "IMM", "IMMFusion")
 
 

@@ -61,7 +61,7 @@ M_RUN = (1, 2, 5)  # the config's lookaheads and the delay analysis' one
 W = 25  # the longest input window of the run: Trend/vis below (the config's window is 20)
 GAP = W + max(M_RUN)
 LEARNED_M = (1, 5)  # under "quick", networks (here: the learned family) run at m = 1 and the delay's m
-FAST = dict(preset="quick", lookaheads=LOOKAHEADS, bootstrap_reps=60, timing_steps=100, seed=0)
+FAST = dict(preset="quick", lookaheads=LOOKAHEADS, bootstrap_reps=60, timing_steps=100, seed=0, split="time")
 ALL = ("Persistence", "KalmanCV", "IMM", "IMMFusion", "Trend", "Spy", "Probe", "Gappy")
 CHEAP = ("Persistence", "KalmanCV", "Trend", "Spy", "Probe")
 TREND_GAIN = {"vis": 0.5, "kin": 0.3}
@@ -324,7 +324,7 @@ def run(dataset: Dataset, models: tuple[str, ...] = ALL, **kw: Any) -> Run:
         mp.setattr(runner, "default_specs", specs)
         mp.setattr(runner, "_kin_factory", lambda config: kin_factory)
         res = run_benchmark(
-            dataset, RunConfig(models=models, **FAST, **kw), test_dataset=test_dataset, extra_specs=extra_specs(log)
+            dataset, RunConfig(models=models, **{**FAST, **kw}), test_dataset=test_dataset, extra_specs=extra_specs(log)
         )
     return Run(res, dict(contexts[0]["fitted"]), kin, log)
 
@@ -369,6 +369,17 @@ def expected_errors(r: Run) -> dict[int, dict[str, dict[str, np.ndarray]]]:
                 by.setdefault(s.object, []).append(e)
             out[m][key] = {o: np.concatenate(v) for o, v in by.items()}
     return out
+
+
+def expected_labels(r: Run, m: int) -> dict[str, np.ndarray]:
+    """labels[object or "all"]: the test session of each scored sample (a bootstrap block, a DM
+    autocovariance never pairs samples of two sessions)."""
+    by: dict[str, list[np.ndarray]] = {"all": []}
+    for i, s in enumerate(scored_sessions(r)):
+        lab = np.full(scored_frames(s, W, m).size, i)
+        by["all"].append(lab)
+        by.setdefault(s.object, []).append(lab)
+    return {o: np.concatenate(v) for o, v in by.items()}
 
 
 # -- the runs, once per module -------------------------------------------------------------------
@@ -650,9 +661,12 @@ def test_skill_is_against_persistence_on_the_same_stream_and_samples(main, error
 
 @pytest.mark.parametrize("m", M_RUN)
 def test_intervals_are_bootstrapped_from_the_models_errors(main, errors, m) -> None:
+    labels = expected_labels(main, m)
     for key in row_keys(main.results, m):
         for obj, e in errors[m][key].items():
-            lo, hi = metrics.mse_interval(np.zeros_like(e), e, reps=FAST["bootstrap_reps"], seed=FAST["seed"])
+            lo, hi = metrics.mse_interval(
+                np.zeros_like(e), e, reps=FAST["bootstrap_reps"], seed=FAST["seed"], segments=labels[obj]
+            )
             x = row(main.results, key, m, obj)
             assert (x["mse_lo"], x["mse_hi"]) == pytest.approx((lo, hi), rel=1e-12, abs=1e-15), (key, obj)
 
@@ -663,7 +677,9 @@ def test_dm_compares_the_best_learned_with_the_best_classical(main, errors, m) -
     learned = [k for k in mse if k.startswith("Trend/")]
     best_l = min(learned, key=mse.get)
     best_c = min((k for k in mse if k not in learned), key=mse.get)
-    want = metrics.diebold_mariano(errors[m][best_l]["all"], errors[m][best_c]["all"], horizon=m)
+    want = metrics.diebold_mariano(
+        errors[m][best_l]["all"], errors[m][best_c]["all"], horizon=m, segments=expected_labels(main, m)["all"]
+    )
     st = main.results.statistics[str(m)]
     assert (st["best_learned"], st["best_classical"]) == (best_l, best_c)
     dm = st["dm"]
@@ -682,8 +698,9 @@ def test_mcs_is_computed_on_every_models_squared_errors(main, errors, m) -> None
     keys = row_keys(main.results, m)
     L = np.stack([errors[m][k]["all"] ** 2 for k in keys], axis=1)  # (n, k)
     want = metrics.model_confidence_set(
-        L, keys, size=RunConfig().mcs_size, reps=FAST["bootstrap_reps"], seed=FAST["seed"]
-    )
+        L, keys, size=RunConfig().mcs_size, reps=FAST["bootstrap_reps"], seed=FAST["seed"],
+        segments=expected_labels(main, m)["all"],
+    )  # fmt: skip
     got = main.results.statistics[str(m)]["mcs"]
     assert got["included"] == list(want.included) and got["excluded"] == list(want.excluded)
     assert got["pvalues"] == pytest.approx(want.pvalues, rel=1e-12, abs=1e-15)
