@@ -31,6 +31,7 @@ __all__ = [
     "FOLD_ERROR_SHARE",
     "FOLD_SAMPLE_FACTOR",
     "MAX_MISSING_FRACTION",
+    "MAX_OUTSIDE_TRAIN_FRACTION",
     "MCS_MSE_RATIO",
     "MIN_BLOCKS",
     "MIN_SKILL",
@@ -48,6 +49,9 @@ MIN_BLOCKS = 10
 #: The test is static when the standard deviation of ψ over its scored frames is below this
 #: many times the observation noise (the RMSE of the best stream against ψ), or ψ is constant.
 STATIC_NOISE_RATIO = 1.0
+#: More than this share of the scored test targets outside the training part's ψ range: the
+#: min-max scaled networks must extrapolate there.
+MAX_OUTSIDE_TRAIN_FRACTION = 0.1
 #: A stream missing in more than this fraction of the test frames.
 MAX_MISSING_FRACTION = 0.5
 #: Skill (1 − MSE / MSE of persistence) below this: more than twice persistence's MSE.
@@ -70,6 +74,7 @@ STILL_IMPROVING_FRACTION = 0.9
 CODES = (
     "too_few_test_samples",
     "static_test",
+    "test_outside_training_range",
     "mcs_without_power",
     "fold_dominates",
     "stream_mostly_missing",
@@ -107,6 +112,7 @@ def diagnose(doc: Mapping[str, Any]) -> list[dict[str, str]]:
     out: list[_Warning] = []
     out += _too_few_test_samples(doc)
     out += _static_test(doc)
+    out += _test_outside_training_range(doc)
     out += _mcs_without_power(doc)
     out += _fold_dominates(doc)
     out += _stream_mostly_missing(doc)
@@ -244,6 +250,22 @@ def _static_test(doc: Mapping[str, Any]) -> list[_Warning]:
             f"The test psi hardly moves (standard deviation {math.degrees(std):.3g} deg{spans}{over})"
             f" against an observation noise of {noise[best]:.3g} deg RMSE on the best stream, {best},"
             " so the rankings reflect noise rather than motion.",
+        )
+    ]
+
+
+def _test_outside_training_range(doc: Mapping[str, Any]) -> list[_Warning]:
+    frac = _num(_map(_map(doc.get("dataset")).get("test_psi")).get("outside_train_fraction"))
+    if frac is None or frac <= MAX_OUTSIDE_TRAIN_FRACTION:
+        return []
+    learned = sorted({_key(r) for r in _seq(doc.get("rows")) if _map(r).get("family") == "learned"})
+    who = f" — {', '.join(learned)} among them" if learned else ""
+    return [
+        _w(
+            "test_outside_training_range",
+            "test",
+            f"{100 * frac:.0f} % of the scored test targets lie outside the psi range of the training data they"
+            f" were predicted from, so models fitted on that range (min-max scaled networks{who}) extrapolate there.",
         )
     ]
 

@@ -616,7 +616,12 @@ def _run(
             "test_dataset": None if test_dataset is None else test_dataset.name,
             "psi_train_range": psi_range,
             "final_test": [_final_test(s, W) for s in final.test],
-            "test_psi": _test_psi(test_parts, [mk for fm in masks for mk in fm[m_top]], m_top),
+            "test_psi": _test_psi(
+                test_parts,
+                [mk for fm in masks for mk in fm[m_top]],
+                [_psi_bounds(st) for st in fold_streams for _ in st.test],
+                m_top,
+            ),
         },
         window=W,
         machine=machine_info(),
@@ -741,20 +746,36 @@ def _frames(splits: Sequence[Split], W: int) -> dict[str, int]:
     return {"train": last["train"], "val": last["val"], "test": sum(sp.summary()["test"] for sp in splits) - context}
 
 
-def _test_psi(parts: Sequence[Series], masks: Sequence[NDArray[np.bool_]], m: int) -> dict[str, Any]:
+def _test_psi(
+    parts: Sequence[Series], masks: Sequence[NDArray[np.bool_]], bounds: Sequence[tuple[float, float]], m: int
+) -> dict[str, Any]:
     """How much ψ moves in the test part: over the scored targets at the largest m, the largest
-    range inside one test session (or block) and the spread about each one's own mean."""
-    ranges, dev, frames = [], [], 0
-    for s, mask in zip(parts, masks):
+    range inside one test session (or block), the spread about each one's own mean, and the
+    share of targets outside the ψ range of the training part they were predicted from (min-max
+    scaled networks extrapolate there)."""
+    ranges, dev, frames, outside = [], [], 0, 0
+    for s, mask, (lo, hi) in zip(parts, masks, bounds):
         target = aligned_targets(s.psi, m)[mask]
         if target.size == 0:
             continue
         frames += int(target.size)
+        outside += int(np.sum((target < lo) | (target > hi)))
         ranges.append(float(np.ptp(target)))
         dev.append(target - target.mean())
     if not frames:
-        return {"range_rad": math.nan, "std_rad": math.nan, "frames": 0}
-    return {"range_rad": max(ranges), "std_rad": float(np.sqrt(np.mean(np.concatenate(dev) ** 2))), "frames": frames}
+        return {"range_rad": math.nan, "std_rad": math.nan, "frames": 0, "outside_train_fraction": math.nan}
+    return {
+        "range_rad": max(ranges),
+        "std_rad": float(np.sqrt(np.mean(np.concatenate(dev) ** 2))),
+        "frames": frames,
+        "outside_train_fraction": outside / frames,
+    }
+
+
+def _psi_bounds(streams: StreamSet) -> tuple[float, float]:
+    """(min, max) of the reference ψ over a fold's training part."""
+    psi = np.concatenate([s.psi for s in streams.train])
+    return float(np.nanmin(psi)), float(np.nanmax(psi))
 
 
 def _frame_rate(dataset: Dataset, test_dataset: Dataset | None) -> float:

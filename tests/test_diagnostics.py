@@ -205,6 +205,19 @@ def test_a_constant_test_psi_is_static_even_without_noise() -> None:
     assert codes(doc) == [("static_test", "test")]
 
 
+# -- test_outside_training_range -------------------------------------------------------------------
+@pytest.mark.parametrize(("frac", "warned"), [(0.11, True), (0.10, False), (None, False)])
+def test_test_targets_outside_the_training_range(frac, warned: bool) -> None:
+    doc = clean_doc()
+    doc["dataset"]["test_psi"]["outside_train_fraction"] = frac
+    found = diagnose(doc)
+    if warned:
+        assert codes(doc) == [("test_outside_training_range", "test")]
+        assert "11 %" in found[0]["message"] and "Encoder/kin, Encoder/vis" in found[0]["message"]
+    else:
+        assert found == []
+
+
 # -- mcs_without_power ---------------------------------------------------------------------------
 @pytest.mark.parametrize(("ratio", "warned"), [(20.0, True), (9.9, False)])
 def test_mcs_keeping_a_model_ten_times_worse_than_the_best(ratio: float, warned: bool) -> None:
@@ -398,6 +411,7 @@ def test_every_code_at_once_in_the_documented_order() -> None:
     _hard_fold(doc, 500, 10.0)
     doc["streams"]["accuracy"]["kin"]["missing_fraction"] = 0.9
     doc["streams"]["accuracy"]["vis"]["missing_fraction"] = 0.8
+    doc["dataset"]["test_psi"]["outside_train_fraction"] = 0.5
     doc["training"]["Encoder/vis"]["1"]["converged"] = False
     doc["training"]["Encoder/kin"]["1"]["val_mse"] = 1.0
     _set_row(doc, "Encoder/kin", 1, skill=-9.0)
@@ -405,6 +419,7 @@ def test_every_code_at_once_in_the_documented_order() -> None:
     assert codes(doc) == [
         ("too_few_test_samples", "test"),
         ("static_test", "test"),
+        ("test_outside_training_range", "test"),
         ("mcs_without_power", "test"),
         ("fold_dominates", "fold 2"),
         ("stream_mostly_missing", "kin"),

@@ -129,3 +129,31 @@ def test_a_fold_that_decides_the_pooled_error_is_flagged():
     per_fold = res.sections["folds"]["per_fold"]
     mse = [f["mse"]["1"]["Persistence/vis"] for f in per_fold]
     assert max(mse) == mse[-1] and mse[-1] > 10 * min(mse)
+
+
+def test_a_test_part_beyond_the_training_range_is_flagged():
+    # ψ keeps turning one way (an unwrapped spin): much of the last tenth lies beyond every training ψ
+    sessions = []
+    for i in range(12):
+        s = moving(1801, i)
+        psi = s.psi + 0.2 * s.t
+        sessions.append(Session(t=s.t, psi=psi, psi_vis=psi + (s.psi_vis - s.psi), object=s.object, name=s.name))
+    res = run_benchmark(Dataset("spin", FPS, tuple(sessions)), RunConfig(models=CLASSICAL, split="time", **FAST))
+    (w,) = codes(res, "test_outside_training_range")
+    # by hand: time split with the gap W + max m = 20 + 3; scored targets at m = 3 are the test
+    # part's frames from its (W - 1 + 3)-th on
+    n, gap, W, m = 1801, 23, 20, 3
+    usable = n - 2 * gap
+    n_test = n_val = usable // 10
+    n_train = usable - n_val - n_test
+    outside = total = 0
+    for s in sessions:
+        hi = s.psi[:n_train].max()
+        targets = s.psi[n - n_test + W - 1 + m :]
+        outside += int(np.sum(targets > hi))
+        total += targets.size
+    assert res.dataset["test_psi"]["frames"] == total
+    assert res.dataset["test_psi"]["outside_train_fraction"] == pytest.approx(outside / total)
+    assert outside / total > 0.5 and f"{100 * outside / total:.0f} %" in w["message"]
+    clean = run_benchmark(long_dataset(), RunConfig(models=CLASSICAL, split="time", **FAST))
+    assert clean.dataset["test_psi"]["outside_train_fraction"] < 0.1
