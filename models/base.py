@@ -151,10 +151,14 @@ class NetworkModel:
         """Build the network from the seed, train it, keep it and its scalers."""
         cfg = self.resolved_train_config()
         net = self.new_net(cfg.seed)
+        self._prepare_training(net, cfg)
         result = train(net, data, cfg, label=getattr(self, "name", self.arch))
         self.net_ = net.eval()
         self.x_scaler_, self.y_scaler_ = result.x_scaler, result.y_scaler
         self.train_result_ = result
+
+    def _prepare_training(self, net: nn.Module, cfg: TrainConfig) -> None:
+        """Subclass hook: set up ``net`` for a training under ``cfg`` (default: nothing)."""
 
     @property
     def is_fitted(self) -> bool:
@@ -188,3 +192,54 @@ class NetworkModel:
 
     def _after_load(self) -> None:
         """Hook run once weights and scalers are restored (e.g. reset per-session state)."""
+
+    # -- what training did ---------------------------------------------------------------------
+    #: The keys of :meth:`training_summary` (subclasses may add their own after these).
+    SUMMARY_KEYS: ClassVar[tuple[str, ...]] = (
+        "steps", "epochs", "batch_size", "n_train", "n_val", "stop_reason", "best_step",
+        "best_val_loss", "converged",
+    )  # fmt: skip
+
+    def training_summary(self) -> dict[str, Any]:
+        """How the network's training went, as JSON-able values.
+
+        Returns
+        -------
+        dict
+            ``steps`` (optimiser steps), ``epochs`` (float: passes over the ``n_train``
+            training samples, steps × ``batch_size`` / n_train in step mode), ``batch_size``,
+            ``n_train``, ``n_val``, ``stop_reason`` (``"patience"``, ``"max_steps"``,
+            ``"epochs"`` or ``"no_validation"``), ``best_step`` (steps taken at the best
+            validation check), ``best_val_loss`` (that check's MSE on the min-max *scaled*
+            targets; None without validation), ``converged`` (bool: the validation loss had
+            stopped improving — patience ran out, or the last tenth of the checks brought no new
+            best — rather than the budget cutting it off while still improving; False without
+            validation), and whatever the subclass adds
+            (``EncoderPredictor``: ``val_mse``, ``val_mse_persistence``). Every value is None for
+            a model loaded from a checkpoint (its training is not part of it).
+
+        Raises
+        ------
+        RuntimeError
+            If the model is not fitted.
+        """
+        self._check_net()
+        r = self.train_result_
+        if r is None:
+            return {k: None for k in (*self.SUMMARY_KEYS, *self._summary_extra())}
+        return {
+            "steps": int(r.steps),
+            "epochs": float(r.epochs),
+            "batch_size": int(r.batch_size),
+            "n_train": int(r.n_train),
+            "n_val": int(r.n_val),
+            "stop_reason": r.stop_reason.value,
+            "best_step": int(r.best_step),
+            "best_val_loss": None if r.best_val_loss is None else float(r.best_val_loss),
+            "converged": bool(r.converged),
+            **self._summary_extra(),
+        }
+
+    def _summary_extra(self) -> dict[str, Any]:
+        """Subclass hook: further entries of :meth:`training_summary` (JSON-able)."""
+        return {}

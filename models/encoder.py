@@ -43,6 +43,17 @@ network is an MLP on the (shifted) window. The blocks are computed in full all t
 carry the paper's parameters, and with C > 1 they are not degenerate); a test checks the
 identity.
 
+In training the blocks are not quite ``x + c``: dropout acts on the attention probabilities
+and on each sub-layer's output, so each block adds a learned constant times random factors. A
+step-budgeted training (``TrainConfig.max_steps``) of a univariate net runs that collapsed form
+(:meth:`EncoderNet.forward_collapsed`): the same function with the same dropout noise in
+distribution, 3–5× cheaper per step, since neither the (B, H, T, T) attention of a constant
+input nor its B·H·T·T dropout masks are formed (a row's kept probabilities are one binomial
+draw). The epoch mode of Table 1 (the ``paper`` preset) runs the modules, as it always has, so
+that its numbers stay the same bit for bit. Tests check the two against each other: the same
+outputs and gradients from the same random state where attention dropout is off, the binomial
+draws against their distribution, and the same output distribution with every dropout on.
+
 Attention is computed exactly, but in a folded form that costs O(T²·C) per head instead of
 O(T²·key_dim) when C < key_dim (see :class:`MultiHeadSelfAttention`); this and the inference
 plan of :class:`EncoderNet` (no approximation in either) are what keep one step well under a
@@ -58,6 +69,7 @@ finite observation arrives the prediction is NaN (these frames are never scored,
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -73,7 +85,7 @@ from estimators.interface import BasePredictor, Series
 from models.base import NetworkModel, config_from_dict, config_to_dict, glorot_uniform_, init_linear_
 from models.pipeline import sliding_windows
 from models.presets import ModelKind
-from models.training import ScalingMode, TrainData
+from models.training import ScalingMode, TrainConfig, TrainData
 
 __all__ = [
     "EncoderConfig",
@@ -84,6 +96,7 @@ __all__ = [
     "PointwiseConv1d",
     "Pooling",
     "fill_missing",
+    "kept_row_sums",
 ]
 
 
@@ -330,6 +343,9 @@ class EncoderNet(nn.Module):
         self.head_dropout = nn.Dropout(cfg.mlp_dropout)
         self.out = nn.Linear(width, 1)  # linear output: regression
         self._plan: tuple[tuple[torch.Tensor, ...], tuple[int, ...], tuple[Any, ...]] | None = None
+        #: In training mode, a univariate net runs :meth:`forward_collapsed` instead of the
+        #: modules (``EncoderPredictor`` sets it for step-budgeted trainings).
+        self.collapsed_training = False
         self.reset_parameters(generator)
 
     def reset_parameters(self, generator: torch.Generator | None) -> None:
@@ -360,6 +376,8 @@ class EncoderNet(nn.Module):
         return self.out(x)  # (B, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training and self.collapsed_training and self.config.channels == 1:
+            return self.forward_collapsed(x)
         if (
             self.training
             or torch.is_grad_enabled()  # gradients must reach the parameters: modules
@@ -368,6 +386,62 @@ class EncoderNet(nn.Module):
         ):
             return self.forward_modules(x)
         return self._forward_plan(x, self._get_plan())
+
+    def forward_collapsed(self, x: torch.Tensor) -> torch.Tensor:
+        """The forward pass of a univariate net (C = 1) with each block collapsed, dropout included.
+
+        Every layer norm over one channel outputs its bias β exactly (x − mean(x) = 0), and its
+        gradient to x is exactly 0; so in ``PRE`` a block's attention sees the constant β₁ at
+        every position. Its scores are then equal and its probabilities 1/T; with dropout
+        (rate p, kept entries scaled by 1/(1 − p)) the attention's output at position i is
+        Σₕ Rₕᵢ·(mₕβ₁ + cₕ) + b_o, where Rₕᵢ = Kₕᵢ / (T(1 − p)), Kₕᵢ the number of the T
+        probabilities of row i of head h that dropout keeps, and mₕ = W_o,ₕ·W_v,ₕ,
+        cₕ = W_o,ₕ·b_v,ₕ as in
+        :meth:`MultiHeadSelfAttention.folded_mats`. Kₕᵢ ~ Binomial(T, 1 − p), independent
+        over (b, h, i): it is drawn as such (:func:`kept_row_sums`) instead of from T·T
+        Bernoulli masks per head. The feed-forward part sees β₂: its output is
+        ff2(dropout(relu(β₂·w₁ + c₁))). ``POST`` puts a layer norm after each sub-layer, so its
+        blocks add β₁ + β₂ whatever the dropout. The other dropout masks (after each sub-layer
+        and in the head) are drawn as :meth:`forward_modules` draws them. The query and key
+        projections and the layer norms' γ, whose gradient there is zero up to rounding, get
+        none here.
+
+        Shapes: x (B, T, 1) → (B, 1).
+        """
+        if self.config.channels != 1:
+            raise ValueError("EncoderNet.forward_collapsed needs a univariate net (channels = 1)")
+        B, T, _ = x.shape  # (B, T, 1)
+        h = x.reshape(B, T)  # (B, T): the one channel
+        train = self.training
+        for b in self.blocks:
+            if b.pre:
+                at = b.attn
+                H, D = at.num_heads, at.key_dim
+                m = (at.v.weight.view(H, D) * at.o.weight.view(H, D)).sum(dim=1)  # (H,) W_o,ₕ·W_v,ₕ
+                c = (at.v.bias.view(H, D) * at.o.weight.view(H, D)).sum(dim=1)  # (H,) W_o,ₕ·b_v,ₕ
+                k = m * b.norm1.bias + c  # (H,): head h's output for probabilities summing to 1
+                if train and at.dropout > 0:
+                    rows = kept_row_sums(B, H, T, at.dropout, x.device)  # (B, H, T): Rₕᵢ
+                    att = (rows * k.view(1, H, 1)).sum(dim=1) + at.o.bias  # (B, T)
+                else:
+                    att = (k.sum() + at.o.bias).expand(B, T)  # (B, T)
+                h = h + b.drop1(att)  # (B, T)
+                f = F.relu(b.norm2.bias * b.ff1.weight[:, 0] + b.ff1.bias)  # (ff,): relu(β₂w₁ + c₁)
+                f = b.drop2(f.expand(B, T, f.shape[0]))  # (B, T, ff)
+                h = h + F.linear(f, b.ff2.weight, b.ff2.bias)[..., 0]  # (B, T, ff) -> (B, T)
+            else:
+                if train:  # masks that change nothing (a layer norm follows each), drawn as the
+                    #   modules draw them so that the head's masks are the same ones
+                    b.drop1(h.new_zeros(B, T))
+                    b.drop2(h.new_zeros(B, T, b.ff1.weight.shape[0]))
+                h = h + (b.norm1.bias + b.norm2.bias)  # (B, T): both sub-layers end in a layer norm
+        if self.config.pooling is Pooling.CHANNELS:
+            z = h  # the mean over one channel: (B, T)
+        else:
+            z = h.mean(dim=1, keepdim=True)  # mean over time: (B, 1)
+        for lin in self.hidden:
+            z = self.head_dropout(F.relu(lin(z)))  # (B, units)
+        return self.out(z)  # (B, 1)
 
     # -- inference plan (eval, C = 1) ----------------------------------------------------------
     def _plannable(self) -> bool:
@@ -449,6 +523,29 @@ class EncoderNet(nn.Module):
         return torch.addmm(bo, x, wo)  # (B, 1)
 
 
+@functools.lru_cache(maxsize=64)
+def _binomial_cdf(n: int, q: float) -> torch.Tensor:
+    """P(K ≤ k) for k = 0..n, K ~ Binomial(n, q), float64, the last entry exactly 1."""
+    pmf = [math.comb(n, k) * q**k * (1.0 - q) ** (n - k) for k in range(n + 1)]
+    cdf = torch.tensor(pmf, dtype=torch.float64).cumsum(0)  # (n + 1,)
+    cdf[-1] = 1.0
+    return cdf
+
+
+def kept_row_sums(batch: int, heads: int, t: int, p: float, device: torch.device | str = "cpu") -> torch.Tensor:
+    """Row sums of dropped-out uniform attention probabilities, shape (batch, heads, t).
+
+    Each entry is K / (t(1 − p)) with K ~ Binomial(t, 1 − p): Σⱼ mᵢⱼ·(1/t)/(1 − p) for t
+    independent Bernoulli(1 − p) masks mᵢⱼ, the way ``F.dropout`` treats a row of t
+    probabilities 1/t — drawn by inverting the binomial's distribution function with one uniform
+    number per row instead of t masks. Draws from torch's global generator.
+    """
+    cdf = _binomial_cdf(int(t), 1.0 - float(p)).to(device)  # (t + 1,)
+    u = torch.rand(batch, heads, t, dtype=torch.float64, device=device)  # (batch, heads, t)
+    k = torch.searchsorted(cdf, u, right=True)  # K: cdf[K − 1] ≤ u < cdf[K]
+    return k.to(torch.float32) / (t * (1.0 - p))
+
+
 # -- missing data ------------------------------------------------------------------------------
 def fill_missing(z: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Forward-fill NaN; frames before the first finite value take that value.
@@ -502,6 +599,11 @@ class EncoderPredictor(NetworkModel, BasePredictor):
         Scalar min-max scaler of ψ, fitted on the training inputs and targets (``y_scaler_`` is
         the same object).
     train_result_ : TrainResult
+    val_mse_, val_mse_persistence_ : float or None
+        On the validation windows of ``fit`` (rad²): the mean squared error of the final
+        weights' forecasts, and that of persistence — the last finite observation at or before
+        each window's end, the window's last filled value — as the forecast of the same targets.
+        None without validation windows. Both are in :meth:`training_summary`.
 
     Notes
     -----
@@ -524,6 +626,9 @@ class EncoderPredictor(NetworkModel, BasePredictor):
 
     #: Windows per forward pass in ``predict_series``.
     batch_size: ClassVar[int] = 4096
+
+    val_mse_: float | None = None
+    val_mse_persistence_: float | None = None
 
     def __init__(
         self,
@@ -565,6 +670,12 @@ class EncoderPredictor(NetworkModel, BasePredictor):
 
     def _build_net(self, generator: torch.Generator | None) -> EncoderNet:
         return EncoderNet(self.window, self.config, generator)
+
+    def _prepare_training(self, net: nn.Module, cfg: TrainConfig) -> None:
+        # a step budget trains through the collapsed blocks (module docstring); epoch mode,
+        # Table 1's, through the modules as it always has
+        assert isinstance(net, EncoderNet)
+        net.collapsed_training = cfg.step_mode
 
     def _after_load(self) -> None:
         self._fitted = True
@@ -609,6 +720,28 @@ class EncoderPredictor(NetworkModel, BasePredictor):
             scaling=ScalingMode.SHARED,
         )
         self._fit_net(data)
+        self.val_mse_ = self.val_mse_persistence_ = None
+        if xv is not None and yv is not None:
+            err = self._predict_windows(xv) - yv  # (Wv,) rad
+            self.val_mse_ = float(np.mean(err**2))
+            # persistence: a window is forward-filled, so its last value is the last finite
+            # observation at or before its end
+            self.val_mse_persistence_ = float(np.mean((xv[:, -1] - yv) ** 2))
+
+    def _predict_windows(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
+        """ψ̂ of filled, unscaled windows, shape (W, r) -> (W,) rad, with the current weights."""
+        net = self._check_net()
+        xs = self.x_scaler_.transform(w).astype(np.float32)  # type: ignore[union-attr]  # (W, r)
+        pred = np.empty(w.shape[0], dtype=np.float64)
+        net.eval()
+        with torch.inference_mode():
+            for a in range(0, xs.shape[0], self.batch_size):
+                xb = torch.from_numpy(xs[a : a + self.batch_size]).unsqueeze(-1)  # (B, r, 1)
+                pred[a : a + xb.shape[0]] = net(xb)[:, 0].double().numpy()  # (B,)
+        return self.y_scaler_.inverse_transform(pred)  # type: ignore[union-attr]
+
+    def _summary_extra(self) -> dict[str, Any]:
+        return {"val_mse": self.val_mse_, "val_mse_persistence": self.val_mse_persistence_}
 
     # -- inference -----------------------------------------------------------------------------
     def _reset(self) -> None:

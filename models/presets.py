@@ -5,46 +5,78 @@ the training schedule, through :func:`preset_config`. DESIGN.md gives the budget
 the whole ``run`` in under a minute; ``standard`` — the whole run in under 5 minutes on 2 CPU
 cores; ``paper`` — Table 1 exactly, however long it takes.
 
-The ``standard`` choices were measured on the default synthetic dataset (12 task sessions of
-1801 frames, time split 0.8/0.1/0.1, so ~16 900 training frames and, at stride 4, ~4 200
-training windows per encoder) on the project's 2-core machine; the figures are in
-the README ("Learned models"). In a ``standard`` run each encoder then trains in 20–23 s and
-the kinaesthetic regressor in ~5 s (one torch thread, nothing else running):
+``quick`` and ``standard`` are budgets of optimiser steps (``TrainConfig.max_steps``, see
+``models.training``), not of epochs, so that one schedule fits a 600-frame recording and the
+17 000-frame default world alike: the epoch schedule that suited the world gave a 600-frame
+recording 20 steps or fewer, far too few to learn anything. A small training set gets many
+epochs (``min_steps`` guarantees them before early stopping may end a training), a large one
+few. Validation is checked every ``eval_every`` steps on the moving average of the weights
+(``ema_decay``), and the best check's weights are kept.
 
-=========  ==========  ======  =====  ======  ============================================
-preset     model       epochs  batch  lr      other
-=========  ==========  ======  =====  ======  ============================================
-paper      all         200     16     1e-4    no early stopping, no clipping, stride 1
-standard   mapping     30      128    3e-3    patience 5, best weights, clip 1.0
-standard   kin         30      128    3e-3    patience 5, best weights, clip 1.0
-standard   encoder     20      128    2e-3    patience 4, best weights, clip 1.0, stride 4
-quick      mapping     8       256    1e-2    patience 3, best weights, clip 1.0, stride 2
-quick      kin         8       256    1e-2    patience 3, best weights, clip 1.0, stride 2
-quick      encoder     3       256    3e-3    patience 2, best weights, clip 1.0, stride 4
-=========  ==========  ======  =====  ======  ============================================
+=========  ========  =====  =====  ====  =====  ==========================================
+preset     model     steps  batch  lr    min    other
+=========  ========  =====  =====  ====  =====  ==========================================
+paper      all       –      16     1e-4  –      200 epochs, constant rate, no early stopping,
+                                                no clipping (Table 1)
+standard   encoder   4000   256    3e-3  2000   cosine; EMA 0.995; check every 200; patience 5
+standard   mapping   3000   256    3e-3  1000   cosine; EMA 0.995; check every 150; patience 5
+standard   kin       3000   256    3e-3  1000   as mapping
+quick      encoder   80     64     1e-2  40     cosine, warm-up 8; EMA 0.95; check every 20;
+                                                patience 2
+quick      mapping   400    256    1e-2  100    cosine; EMA 0.99; check every 40; patience 3
+quick      kin       400    256    1e-2  100    as mapping
+=========  ========  =====  =====  ====  =====  ==========================================
 
-Why these: the encoder's validation loss is noisy from epoch to epoch, so early stopping keeps
-the best epoch (``restore_best``). The four encoder trainings of a ``standard`` run (ψ_vis and
-ψ_kin at m = 1 and 3) are most of its time, so the schedule was chosen for the run's 5-minute
-budget: test RMSE (deg) on the default dataset, seed 0, one torch thread, all four together:
+Every ``quick``/``standard`` schedule restores its best weights, clips the gradient norm to 1.0
+and uses every sample (stride 1). The encoder's steps are what a run costs; a step-budgeted
+training runs the encoder's blocks in their collapsed form (``models.encoder``: the same
+function and dropout noise, 3–5× cheaper a step), the epoch mode of ``paper`` its modules.
 
-=====================  ======  ======  ======  ======  ==========
-schedule               vis@1   kin@1   vis@3   kin@3   fits (s)
-=====================  ======  ======  ======  ======  ==========
-persistence            1.53    3.50    4.20    4.31
-64 / 1e-3, stride 2    2.29    3.45    2.58    4.37    188
-128 / 2e-3, stride 2   1.52    4.09    2.76    4.24    149
-64 / 1e-3, stride 4    2.07    3.73    3.12    4.85    92
-128 / 2e-3, stride 3   2.01    3.77    3.02    4.64    96
-128 / 2e-3, stride 4   2.06    3.68    3.11    4.94    80
-=====================  ======  ======  ======  ======  ==========
+Measured on the default world (``WorldConfig()``, seed 0: 12 sessions of 1801 frames, time split
+0.8 / 0.1 / 0.1, ~16 700 training windows per encoder) through ``run_benchmark`` with
+Persistence and Encoder on ψ_vis and ψ_kin at m = 1 and 3: test RMSE in degrees, and the four
+encoder trainings' seconds together, one torch thread each, on a 2-core AMD EPYC VM with other
+processes running beside them (load 1–2), so the seconds are as measured, not best cases. Each
+row trains the kinaesthetic regressor with its preset's MLP schedule, which changes ψ_kin and
+persistence on it ("old": the epoch schedules that these replace):
 
-Windows overlap in all but one frame, so a stride of 4 still sees every frame in four windows
-per epoch. Against stride 2 it costs accuracy at m = 3 on this seed (one seed each: how much of
-the differences between rows is seed-to-seed spread was not measured) and halves the time. The
-filters beat every row at m = 3. Table 1 gives the encoder's schedule; the paper states none
-for its mapping and kinaesthetic networks, so ``paper`` uses Table 1 for them too (expect
-hours on a CPU: 200 epochs of ~17 000 windows in batches of 16).
+=======================================  =====  =====  =====  =====  ========
+schedule of the encoder                  vis@1  kin@1  vis@3  kin@3  fits (s)
+=======================================  =====  =====  =====  =====  ========
+persistence, old ψ_kin                   1.53   3.59   4.20   4.33
+persistence, new ψ_kin                   1.53   3.53   4.20   4.23
+paper (200 epochs of 16, lr 1e-4)        PAPER_ROW
+old standard (20 epochs of 128, str. 4)  2.06   3.99   3.14   5.15   58
+**standard** (4000 × 256, cosine, EMA)   1.17   3.54   2.05   4.08   159
+5000 × 128, cosine, EMA                  1.18   3.55   2.03   4.04   158
+3000 × 256, cosine, EMA                  1.20   3.53   2.19   4.12   124
+4000 × 256, constant rate, EMA           1.20   3.59   2.05   4.09   163
+4000 × 256, one-cycle, EMA               1.17   3.65   2.06   4.16   134
+4000 × 256, cosine, no EMA               1.12   3.69   2.26   4.36   108
+old quick (3 epochs of 256, stride 4)    4.26   6.98   5.66   8.08   11
+**quick** (80 × 64)                      4.46   8.18   5.05   7.81   4
+=======================================  =====  =====  =====  =====  ========
+
+(persistence on ψ_kin of the quick rows: 6.07 and 6.06 at m = 1, 6.50 and 6.48 at m = 3.)
+
+Why these. The encoder's progress is bound by its number of steps, not of samples: after 1500
+steps, batches of 64, 256 and 512 ended within 4 % of each other in validation MSE, while
+going from 1500 to 5000 steps took vis@1 from 1.55 to 1.16; a rate above 3e-3 (6e-3, 1.2e-2)
+was no faster. The moving average makes the validation loss smooth enough for patience to mean
+something: without it, at a constant rate the validation loss wandered by ±15 % from check to
+check, and with the cosine rate patience ended all four trainings at 2600–2800 steps (hence
+the last standard row's fast fits, and its lucky vis@1 beside the worst m = 3). 4000 steps of
+256 keep the whole ``teleop-intent run --preset standard`` within its budget (3 min 59 s, of
+which 159 s the four encoder trainings and 5.6 s the kinaesthetic regressor); 3000 steps save
+35 s for 1.20 at vis@1. One seed of the weights in each row: with seeds 1 and 2 (the same data)
+``standard`` gave 1.12 and 1.31 at vis@1, a spread larger than most differences between rows.
+On a 600-frame recording ``standard``'s 2000–4000 steps of 256 are 1000–2000 epochs.
+``quick`` costs about what the epoch schedule did: 11 % more wall time for the whole quick run
+(85 s against 76.5 s, both measured back to back; its cross-validation folds hold ~3600
+windows, where the 3 epochs were 12 steps); it has converged nowhere. Table 1 gives the
+encoder's schedule; the paper states none for its mapping and kinaesthetic networks, so
+``paper`` uses Table 1 for them too (hours on a CPU: 200 epochs of ~17 000 windows in batches
+of 16).
 """
 
 from __future__ import annotations
@@ -76,29 +108,39 @@ class ModelKind(str, enum.Enum):
 
 _PAPER = TrainConfig()  # the defaults of TrainConfig are Table 1
 
+#: standard, mapping and kinaesthetic MLPs: 3000 steps of 256 (≈ 45 epochs of the default world's
+#: ~17 000 frames), early stopping after 5 checks (750 steps) without a better validation loss
+_STANDARD_MLP = TrainConfig(
+    max_steps=3000, min_steps=1000, eval_every=150, patience=5, batch_size=256, lr=3e-3,
+    lr_schedule="cosine", ema_decay=0.995, restore_best=True, grad_clip=1.0,
+)
+#: quick, mapping and kinaesthetic MLPs: an eighth of standard's steps at a higher rate
+_QUICK_MLP = TrainConfig(
+    max_steps=400, min_steps=100, eval_every=40, patience=3, batch_size=256, lr=1e-2,
+    lr_schedule="cosine", ema_decay=0.99, restore_best=True, grad_clip=1.0,
+)
+
 _TABLE: dict[tuple[Preset, ModelKind], TrainConfig] = {
     (Preset.PAPER, ModelKind.MAPPING): _PAPER,
     (Preset.PAPER, ModelKind.KIN): _PAPER,
     (Preset.PAPER, ModelKind.ENCODER): _PAPER,
-    # standard: large batches and a higher learning rate, so that few epochs suffice; early
-    # stopping on the validation loss ends a run once it has converged.
-    (Preset.STANDARD, ModelKind.MAPPING): TrainConfig(
-        epochs=30, batch_size=128, lr=3e-3, patience=5, restore_best=True, grad_clip=1.0
-    ),
-    (Preset.STANDARD, ModelKind.KIN): TrainConfig(
-        epochs=30, batch_size=128, lr=3e-3, patience=5, restore_best=True, grad_clip=1.0
-    ),
+    # standard: a budget of optimiser steps whatever the data's size (encoder: ~61 epochs of the
+    # default world, over 1000 of a 600-frame recording from min_steps alone), a cosine rate, the
+    # weights' average validated and kept, early stopping once the validation loss has not
+    # improved for 5 checks (1000 steps) after min_steps
+    (Preset.STANDARD, ModelKind.MAPPING): _STANDARD_MLP,
+    (Preset.STANDARD, ModelKind.KIN): _STANDARD_MLP,
     (Preset.STANDARD, ModelKind.ENCODER): TrainConfig(
-        epochs=20, batch_size=128, lr=2e-3, patience=4, restore_best=True, grad_clip=1.0, stride=4
+        max_steps=4000, min_steps=2000, eval_every=200, patience=5, batch_size=256, lr=3e-3,
+        lr_schedule="cosine", ema_decay=0.995, restore_best=True, grad_clip=1.0,
     ),
-    (Preset.QUICK, ModelKind.MAPPING): TrainConfig(
-        epochs=8, batch_size=256, lr=1e-2, patience=3, restore_best=True, grad_clip=1.0, stride=2
-    ),
-    (Preset.QUICK, ModelKind.KIN): TrainConfig(
-        epochs=8, batch_size=256, lr=1e-2, patience=3, restore_best=True, grad_clip=1.0, stride=2
-    ),
+    # quick: about the cost of the epoch schedule it replaces (the tests' runs and a first look);
+    # converged on no dataset
+    (Preset.QUICK, ModelKind.MAPPING): _QUICK_MLP,
+    (Preset.QUICK, ModelKind.KIN): _QUICK_MLP,
     (Preset.QUICK, ModelKind.ENCODER): TrainConfig(
-        epochs=3, batch_size=256, lr=3e-3, patience=2, restore_best=True, grad_clip=1.0, stride=4
+        max_steps=80, min_steps=40, eval_every=20, patience=2, batch_size=64, lr=1e-2,
+        lr_schedule="cosine", warmup_steps=8, ema_decay=0.95, restore_best=True, grad_clip=1.0,
     ),
 }
 

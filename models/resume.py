@@ -1,14 +1,18 @@
 """Training state on disk, so that an interrupted training resumes where it stopped.
 
 Inside ``with checkpointing(folder):`` every call of :func:`models.training.train` writes its
-state after each epoch to ``folder`` — the weights, the best weights so far, Adam's moments,
-both random generators and the loop's counters — as two files, ``NN-LABEL.state.safetensors``
+state after each validation check to ``folder`` — after each epoch in epoch mode, every
+``eval_every`` optimiser steps in step mode — : the weights, the best weights so far, Adam's
+moments, both random generators, the loop's counters (and in step mode the current permutation
+of the training samples, the place in it and the average of the weights), as two files, ``NN-LABEL.state.safetensors``
 (tensors only: nothing executable) and ``NN-LABEL.state.json``, each written to a temporary
 file and renamed into place, weights first. An interrupt (Ctrl-C) therefore never leaves a
-half-written state: the last one is that of the last finished epoch.
+half-written state: the last one is that of the last finished check.
 
 With ``checkpointing(folder, resume=True)`` a training whose state exists continues from it:
-a finished one is not run again, an unfinished one goes on from its next epoch. The resumed
+a finished one is not run again, an unfinished one goes on from its next epoch or step. The
+learning rate of step mode is a function of the step (``models.training.lr_at_step``), so it
+needs no state of its own. The resumed
 training gives bit-for-bit the weights of an uninterrupted one on the same machine (same
 shuffling, dropout masks and Adam moments). A state written for another schedule or other data
 is refused with a ``ValueError`` saying which.
@@ -52,19 +56,33 @@ class TrainingInterrupted(KeyboardInterrupt):
     ----------
     label : str
         The training's label (the model's name).
-    epochs_done, epochs : int
-        Epochs finished, of those scheduled.
+    done, total : int
+        Epochs (steps in step mode) finished — with a saved state, those it holds — of those
+        scheduled.
+    unit : str
+        ``"epochs"`` or ``"steps"``.
     state : Path or None
-        The saved state of the last finished epoch (None when not checkpointing).
+        The saved state of the last finished check (None when not checkpointing).
     """
 
-    def __init__(self, label: str, epochs_done: int, epochs: int, state: Path | None) -> None:
-        super().__init__(label, epochs_done, epochs, state)
-        self.label, self.epochs_done, self.epochs, self.state = label, epochs_done, epochs, state
+    def __init__(self, label: str, done: int, total: int, state: Path | None, unit: str = "epochs") -> None:
+        super().__init__(label, done, total, state)
+        self.label, self.done, self.total, self.state, self.unit = label, done, total, state, unit
+
+    @property
+    def epochs_done(self) -> int:
+        """``done`` (epochs in epoch mode)."""
+        return self.done
+
+    @property
+    def epochs(self) -> int:
+        """``total`` (epochs in epoch mode)."""
+        return self.total
 
     def __str__(self) -> str:
-        where = f"; its state after epoch {self.epochs_done} is in {self.state}" if self.state else ""
-        return f"training of {self.label} interrupted after {self.epochs_done} of {self.epochs} epochs{where}"
+        one = self.unit[:-1]  # "epoch" / "step"
+        where = f"; its state after {one} {self.done} is in {self.state}" if self.state else ""
+        return f"training of {self.label} interrupted after {self.done} of {self.total} {self.unit}{where}"
 
 
 @dataclass
@@ -142,8 +160,12 @@ def save_state(
     loop: dict[str, Any],
     schedule: dict[str, Any],
     data: str,
+    extra: dict[str, torch.Tensor] | None = None,
 ) -> None:
-    """Write the state after an epoch (tensors first, then the JSON that names their hash)."""
+    """Write the state after a check (tensors first, then the JSON that names their hash).
+
+    ``extra`` holds further tensors of the loop (step mode: the permutation ``order``).
+    """
     from models.checkpoint import _atomic_write, _sha256
 
     tensors: dict[str, torch.Tensor] = {}
@@ -157,6 +179,8 @@ def save_state(
             tensors[f"optim.{i}.{name}"] = t.detach().to("cpu").contiguous()
     tensors["rng.shuffle"] = shuffle.get_state()
     tensors["rng.global"] = torch.get_rng_state()
+    for k, v in (extra or {}).items():
+        tensors[f"extra.{k}"] = v.detach().to("cpu").contiguous()
     weights, meta = state_files(stem)
     _atomic_write(weights, lambda tmp: save_file(tensors, str(tmp), metadata={"format": STATE_FORMAT}))
     doc = {
@@ -184,6 +208,7 @@ class LoadedState:
     optim: dict[int, dict[str, torch.Tensor]]
     shuffle: torch.Tensor
     global_rng: torch.Tensor
+    extra: dict[str, torch.Tensor] = field(default_factory=dict)
 
 
 def load_state(stem: Path, *, schedule: dict[str, Any], data: str) -> LoadedState | None:
@@ -237,4 +262,5 @@ def load_state(stem: Path, *, schedule: dict[str, Any], data: str) -> LoadedStat
         optim=optim,
         shuffle=t["rng.shuffle"],
         global_rng=t["rng.global"],
+        extra={k[6:]: v for k, v in t.items() if k.startswith("extra.")},
     )

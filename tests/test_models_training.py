@@ -222,10 +222,15 @@ def test_paper_preset_is_table_1():
 
 
 def test_presets_are_cheaper_in_order_and_errors_list_the_options():
+    n_world = 17_000  # training samples of the default world, where paper's 200 epochs cost the most
     for kind in ("mapping", "kin", "encoder"):
         q, s, p = (preset_config(x, kind) for x in ("quick", "standard", "paper"))
-        cost = [c.epochs / (c.stride * c.batch_size) for c in (q, s, p)]
+        assert q.step_mode and s.step_mode and not p.step_mode  # quick, standard: budgets of steps
+        cost = [q.max_steps * q.batch_size, s.max_steps * s.batch_size, p.epochs * n_world]  # samples
         assert cost == sorted(cost)
+        assert q.max_steps < s.max_steps and q.min_steps <= s.min_steps
+        for c in (q, s):  # early stopping on validation, the best (averaged) weights kept
+            assert c.patience is not None and c.restore_best and 0 < c.min_steps < c.max_steps
     assert preset_config("standard", "kin", seed=5).seed == 5
     with pytest.raises(ValueError, match="quick, standard, paper"):
         preset_config("fast", "kin")

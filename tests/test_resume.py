@@ -84,6 +84,52 @@ def test_resumed_training_equals_an_uninterrupted_one(tmp_path: Path, monkeypatc
     assert res_c.best_epoch == res_a.best_epoch and res_c.epochs_run == 8
 
 
+# step mode: batches span permutations (400 samples, batch 48), a cosine rate with warm-up, a
+# weight average, patience and best weights, so every piece of the loop's state has to come back
+STEP_CFG = TrainConfig(
+    max_steps=90, eval_every=10, batch_size=48, lr=3e-3, lr_schedule="cosine", warmup_steps=15,
+    ema_decay=0.9, patience=20, restore_best=True, progress=False,
+)  # fmt: skip
+
+
+def test_resumed_step_mode_training_equals_an_uninterrupted_one(tmp_path: Path, monkeypatch) -> None:
+    net_a = _net()
+    with checkpointing(tmp_path / "a"):
+        res_a = train(net_a, _data(), STEP_CFG, label="net")
+    doc = json.loads(state_files(tmp_path / "a" / "00-net")[1].read_text())
+    assert doc["loop"]["step"] == 90 and doc["loop"]["check_steps"] == list(range(10, 100, 10))
+
+    net_b = _net()
+    with monkeypatch.context() as mp:
+        _interrupt_at(mp, 50)  # the check after step 50: its state is not saved yet
+        with checkpointing(tmp_path / "b"), pytest.raises(TrainingInterrupted) as info:
+            train(net_b, _data(), STEP_CFG, label="net")
+    exc = info.value
+    assert (exc.done, exc.total, exc.unit) == (40, 90, "steps")
+    assert "after 40 of 90 steps" in str(exc) and "state after step 40" in str(exc)
+    doc = json.loads(state_files(exc.state)[1].read_text())
+    assert doc["loop"]["step"] == 40 and doc["loop"]["check_steps"] == [10, 20, 30, 40]
+
+    net_c = _net()
+    with checkpointing(tmp_path / "b", resume=True):
+        res_c = train(net_c, _data(), STEP_CFG, label="net")
+    wa, wc = _weights(net_a), _weights(net_c)
+    for k in wa:
+        np.testing.assert_array_equal(wa[k], wc[k])  # bit for bit
+    assert res_c.train_loss == res_a.train_loss and res_c.val_loss == res_a.val_loss
+    assert (res_c.steps, res_c.best_step, res_c.check_steps) == (res_a.steps, res_a.best_step, res_a.check_steps)
+    assert res_c.stop_reason == res_a.stop_reason
+
+
+def test_a_step_mode_state_is_refused_for_another_step_schedule(tmp_path: Path) -> None:
+    with checkpointing(tmp_path):
+        train(_net(), _data(), STEP_CFG, label="net")
+    for change in (dict(max_steps=120), dict(eval_every=5), dict(lr_schedule="onecycle", warmup_steps=0)):
+        cfg = TrainConfig(**{**STEP_CFG.to_dict(), **change})
+        with checkpointing(tmp_path, resume=True), pytest.raises(ResumeError, match="another schedule"):
+            train(_net(), _data(), cfg, label="net")
+
+
 def test_without_checkpointing_an_interrupt_still_says_how_far_it_got(monkeypatch) -> None:
     _interrupt_at(monkeypatch, 2)
     with pytest.raises(TrainingInterrupted) as info:
@@ -191,7 +237,7 @@ def test_sigint_mid_training_then_resume_gives_the_uninterrupted_results(tmp_pat
     cut = _cli([*common, "--out", str(out)], interrupt_at=5)
     assert cut.returncode == 130, cut.stderr
     err = cut.stderr.strip().splitlines()
-    assert "interrupted while" in err[0] and "model fits finished" in err[0] and "epochs" in err[0]
+    assert "interrupted while" in err[0] and "model fits finished" in err[0] and "steps" in err[0]
     assert "--resume" in err[-1] and "not written" in err[-1]
     assert not out.exists()  # no report, not even a half one
     folder = tmp_path / "report.training"
