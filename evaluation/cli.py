@@ -490,6 +490,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     file = _config_file(args)
     config = _run_config(args, file)
+    if config.preset == "quick" and args.split is None and "split" not in (file.run if file else {}):
+        # the quick world's sessions are cut in time: rolling origin would refit every model
+        # five times and take the first look past its minute
+        from dataclasses import replace
+
+        config = replace(config, split="time")
     _check_out(args.out, args.force)
     if args.export is not None:  # before the run, not after minutes of fitting
         _check_out(args.export, args.force)

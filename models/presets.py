@@ -45,7 +45,7 @@ schedule of the encoder                  vis@1  kin@1  vis@3  kin@3  fits (s)
 =======================================  =====  =====  =====  =====  ========
 persistence, old ψ_kin                   1.53   3.59   4.20   4.33
 persistence, new ψ_kin                   1.53   3.53   4.20   4.23
-paper (200 epochs of 16, lr 1e-4)        PAPER_ROW
+paper (200 epochs of 16, lr 1e-4)        1.07   –      –      –      ~1140
 old standard (20 epochs of 128, str. 4)  2.06   3.99   3.14   5.15   58
 **standard** (4000 × 256, cosine, EMA)   1.17   3.54   2.05   4.08   159
 5000 × 128, cosine, EMA                  1.18   3.55   2.03   4.04   158
@@ -58,6 +58,8 @@ old quick (3 epochs of 256, stride 4)    4.26   6.98   5.66   8.08   11
 =======================================  =====  =====  =====  =====  ========
 
 (persistence on ψ_kin of the quick rows: 6.07 and 6.06 at m = 1, 6.50 and 6.48 at m = 3.)
+The paper row is Encoder/vis at m = 1 only: one training of about 19 minutes on one core, on the
+same split and test samples, measured before these schedules; its other columns were not run.
 
 Why these. The encoder's progress is bound by its number of steps, not of samples: after 1500
 steps, batches of 64, 256 and 512 ended within 4 % of each other in validation MSE, while
