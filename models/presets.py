@@ -62,23 +62,23 @@ The paper row is Encoder/vis at m = 1 only: one training of about 19 minutes on 
 same split and test samples, measured before these schedules; its other columns were not run.
 
 Why these. The encoder's progress is bound by its number of steps, not of samples: after 1500
-steps, batches of 64, 256 and 512 ended within 4 % of each other in validation MSE, while
-going from 1500 to 5000 steps took vis@1 from 1.55 to 1.16; a rate above 3e-3 (6e-3, 1.2e-2)
-was no faster. The moving average makes the validation loss smooth enough for patience to mean
+steps, batches of 64, 256 and 512 ended within 4 % of each other in validation MSE, while going
+from 1500 to 5000 steps took vis@1 from 1.55 to 1.16; a rate above 3e-3 (6e-3, 1.2e-2) was no
+faster. The moving average makes the validation loss smooth enough for patience to mean
 something: without it, at a constant rate the validation loss wandered by ±15 % from check to
-check, and with the cosine rate patience ended all four trainings at 2600–2800 steps (hence
-the last standard row's fast fits, and its lucky vis@1 beside the worst m = 3). 4000 steps of
-256 keep the whole ``teleop-intent run --preset standard`` within its budget (3 min 59 s, of
-which 159 s the four encoder trainings and 5.6 s the kinaesthetic regressor); 3000 steps save
-35 s for 1.20 at vis@1. One seed of the weights in each row: with seeds 1 and 2 (the same data)
-``standard`` gave 1.12 and 1.31 at vis@1, a spread larger than most differences between rows.
-On a 600-frame recording ``standard``'s 2000–4000 steps of 256 are 1000–2000 epochs.
-``quick`` costs about what the epoch schedule did: 11 % more wall time for the whole quick run
-(85 s against 76.5 s, both measured back to back; its cross-validation folds hold ~3600
-windows, where the 3 epochs were 12 steps); it has converged nowhere. Table 1 gives the
-encoder's schedule; the paper states none for its mapping and kinaesthetic networks, so
-``paper`` uses Table 1 for them too (hours on a CPU: 200 epochs of ~17 000 windows in batches
-of 16).
+check, and with the cosine rate patience ended all four trainings at 2600–2800 steps (hence the
+last standard row's fast fits, and its lucky vis@1 beside the worst m = 3). 4000 steps of 256
+keep the whole ``teleop-intent run --preset standard`` within its budget: 3 min 59 s, of which
+29 s simulating the world, 163 s the four encoder trainings and 5.6 s the kinaesthetic regressor
+(its Encoder/vis at m = 1: 1.17); 3000 steps would save ~35 s for 1.20 at vis@1. One seed of the
+weights in each row: with seeds 1 and 2 (the same data) ``standard`` gave 1.12 and 1.31 at
+vis@1, a spread larger than most differences between rows. On a 600-frame recording
+``standard``'s 2000–4000 steps of 256 are 1000–2000 epochs. ``quick`` costs about what the epoch
+schedule did: the whole quick run took 40.7 s against 39.4 s (back to back, time split; 5-fold
+rolling origin: 85 s against 76.5 s), and its Encoder/vis at m = 1 on the quick world came to
+1.95° instead of 19.7°; it has converged nowhere. Table 1 gives the encoder's schedule; the
+paper states none for its mapping and kinaesthetic networks, so ``paper`` uses Table 1 for them
+too (hours on a CPU: 200 epochs of ~17 000 windows in batches of 16).
 """
 
 from __future__ import annotations

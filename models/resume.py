@@ -1,21 +1,20 @@
 """Training state on disk, so that an interrupted training resumes where it stopped.
 
 Inside ``with checkpointing(folder):`` every call of :func:`models.training.train` writes its
-state after each validation check to ``folder`` — after each epoch in epoch mode, every
-``eval_every`` optimiser steps in step mode — : the weights, the best weights so far, Adam's
-moments, both random generators, the loop's counters (and in step mode the current permutation
-of the training samples, the place in it and the average of the weights), as two files, ``NN-LABEL.state.safetensors``
-(tensors only: nothing executable) and ``NN-LABEL.state.json``, each written to a temporary
-file and renamed into place, weights first. An interrupt (Ctrl-C) therefore never leaves a
-half-written state: the last one is that of the last finished check.
+state to ``folder`` after each validation check (each epoch in epoch mode, every ``eval_every``
+optimiser steps in step mode): the weights, the best weights so far, Adam's moments, both
+random generators and the loop's counters, and in step mode the current permutation of the
+training samples, the place in it and the average of the weights. They make two files,
+``NN-LABEL.state.safetensors`` (tensors only: nothing executable) and ``NN-LABEL.state.json``,
+each written to a temporary file and renamed into place, weights first. An interrupt (Ctrl-C)
+therefore never leaves a half-written state: the last one is that of the last finished check.
 
 With ``checkpointing(folder, resume=True)`` a training whose state exists continues from it:
 a finished one is not run again, an unfinished one goes on from its next epoch or step. The
 learning rate of step mode is a function of the step (``models.training.lr_at_step``), so it
-needs no state of its own. The resumed
-training gives bit-for-bit the weights of an uninterrupted one on the same machine (same
-shuffling, dropout masks and Adam moments). A state written for another schedule or other data
-is refused with a ``ValueError`` saying which.
+needs no state of its own. The resumed training gives bit-for-bit the weights of an
+uninterrupted one on the same machine (same shuffling, dropout masks and Adam moments). A
+state written for another schedule or other data is refused with a ``ValueError`` saying which.
 
 ``NN`` numbers the trainings inside one ``checkpointing`` block in call order, so a model that
 trains several networks keeps them apart.
@@ -164,7 +163,8 @@ def save_state(
 ) -> None:
     """Write the state after a check (tensors first, then the JSON that names their hash).
 
-    ``extra`` holds further tensors of the loop (step mode: the permutation ``order``).
+    ``extra`` holds further tensors of the loop (step mode: the permutation ``order`` and the
+    weight average, ``ema.<i>`` per parameter).
     """
     from models.checkpoint import _atomic_write, _sha256
 

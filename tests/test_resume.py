@@ -227,7 +227,9 @@ def test_sigint_mid_training_then_resume_gives_the_uninterrupted_results(tmp_pat
     ds = tmp_path / "ds"
     save_dataset(make_dataset(n=900), ds)
     common = ["evaluate", str(ds), "--models", "Encoder/vis,IMM/vis", "--lookahead", "1", "--quiet"]
-    common += ["--seed", "3", "--preset", "standard"]
+    # quick, a step budget too: standard's 4000 steps a fit, over the folds of a 900-frame
+    # dataset, would outlast the 300 s that one call may take here
+    common += ["--seed", "3", "--preset", "quick"]
 
     ref = _cli([*common, "--out", str(tmp_path / "ref")])
     assert ref.returncode == 0, ref.stderr
@@ -247,7 +249,7 @@ def test_sigint_mid_training_then_resume_gives_the_uninterrupted_results(tmp_pat
     again = _cli([*common, "--out", str(out)])  # without --resume: refused, nothing lost
     assert again.returncode == 2 and "--resume" in again.stderr and folder.exists()
 
-    other = _cli([*common[:-2], "--preset", "quick", "--out", str(out), "--resume"])
+    other = _cli([*common[:-2], "--preset", "standard", "--out", str(out), "--resume"])
     assert other.returncode == 2 and "another run" in other.stderr
 
     done = _cli([*common, "--out", str(out), "--resume"])
