@@ -455,14 +455,9 @@ def _variance(pred: Any, series: Series) -> NDArray[np.float64]:
         return np.full(len(series), np.nan)
     if callable(getattr(pred, "trace", None)):
         return np.asarray(pred.trace(series).forecast_variance, dtype=np.float64)
-    pred.reset()  # a model with a variance but no trace: the step loop
-    z = series.z if series.n_streams > 1 else series.z[:, 0]
-    out = np.empty(len(series))
-    for n in range(len(series)):
-        pred.step(z[n])
-        v = pred.forecast_variance
-        out[n] = v() if callable(v) else v
-    return out
+    from evaluation.runner import _variance_series  # a model with a variance but no trace: the step loop
+
+    return _variance_series(pred, series)
 
 
 def predict_session(
