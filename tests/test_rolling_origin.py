@@ -192,3 +192,14 @@ def test_split_mode_values():
     with pytest.raises(ValueError, match="folds"):
         RunConfig(folds=1)
     assert metrics.segment_blocks([0, 0, 1, 1, 1, 1, 1], 2).tolist() == [0, 0, 1, 1, 2, 2, 2]
+
+
+def test_a_test_dataset_at_another_frame_rate_is_refused_naming_both_rates():
+    from evaluation.resample import FrameRateError
+
+    ds = Dataset("a", FPS, (session("a", 700, 1),))
+    t60 = np.arange(600) / 60.0
+    other = Session(t=t60, psi=np.sin(t60), psi_vis=np.sin(t60), object="cuboid", name="b60")
+    with pytest.raises(FrameRateError, match=r"30.*60|60.*30") as info:
+        run_benchmark(ds, RunConfig(**CONFIG), test_dataset=Dataset("b", 60.0, (other,)))
+    assert "resample" in str(info.value) and "b60" in str(info.value)
