@@ -299,12 +299,7 @@ def read_filter(doc: Mapping[str, Any], file: Path) -> BasePredictor:
     cls = _CLASSES[name]
     label = string(doc["name"], file, "name")
     m = integer(doc["lookahead"], file, "lookahead", lo=0, hi=MAX_LOOKAHEAD)
-    versions = doc["versions"]
-    if not isinstance(versions, dict):
-        raise fault(file, "versions", "an object", versions)
-    check_keys(versions, saving.versions(), file, "versions")
-    for key, v in versions.items():
-        string(v, file, f"versions.{key}")
+    saving.check_versions(doc["versions"], file)
     arguments = _read_arguments(cls, doc["arguments"], file)
     cfg_cls = _config_class(cls)
     build: Callable[[], BasePredictor]

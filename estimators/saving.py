@@ -54,6 +54,7 @@ __all__ = [
     "MANIFEST",
     "atomic_write",
     "check_keys",
+    "check_versions",
     "confined",
     "format_of",
     "load_predictor",
@@ -179,6 +180,15 @@ def _short(value: Any) -> str:
     except ValueError:  # an int too long to print
         return f"<{type(value).__name__} too large to print>"
     return text if len(text) <= 60 else text[:59] + "…"
+
+
+def check_versions(found: Any, file: Path) -> None:
+    """A saved file's ``versions``: an object with exactly the keys of :func:`versions`, each a string."""
+    if not isinstance(found, dict):
+        raise fault(file, "versions", "an object", found)
+    check_keys(found, versions(), file, "versions")
+    for key, v in found.items():
+        string(v, file, f"versions.{key}")
 
 
 def check_keys(doc: Mapping[str, Any], want: Mapping[str, Any], file: Path, where: str = "") -> None:

@@ -383,12 +383,7 @@ def load_composite(path: str | os.PathLike[str], expect: type[StackingEnsemble] 
     for key in ("bias", "fit_bases"):
         if not isinstance(args[key], bool):
             raise fault(file, f"arguments.{key}", "true or false", args[key])
-    versions = doc["versions"]
-    if not isinstance(versions, dict):
-        raise fault(file, "versions", "an object", versions)
-    check_keys(versions, saving.versions(), file, "versions")
-    for key, v in versions.items():
-        string(v, file, f"versions.{key}")
+    saving.check_versions(doc["versions"], file)
     entries = doc["bases"]
     if not isinstance(entries, list) or not 1 <= len(entries) <= MAX_BASES:
         raise fault(file, "bases", f"a list of 1 to {MAX_BASES} bases", entries)
