@@ -7,7 +7,8 @@
 """
 
 from estimators._common import FilterTrace
-from estimators._models import Backend, MotionModel
+from estimators._fitting import FitBoundWarning
+from estimators._models import Backend, FitObjective, MotionModel
 from estimators.fusion import IMMFusion, KalmanFusion
 from estimators.imm import DAMPED_MODES, IMMConfig, IMMPredictor
 from estimators.interface import (
@@ -33,6 +34,8 @@ __all__ = [
     "Backend",
     "BasePredictor",
     "FilterTrace",
+    "FitBoundWarning",
+    "FitObjective",
     "IMMConfig",
     "IMMFusion",
     "IMMPredictor",

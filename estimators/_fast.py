@@ -308,6 +308,16 @@ class FastKalman:
         self.forecast = mean
         return mean
 
+    def forecasts(self, zs: NDArray[np.float64]) -> NDArray[np.float64]:
+        """ψ̂[n + m] after each row of ``zs`` (N, k), from the prior (the filter is reset first):
+        the objective of the forecast fit (``_fitting.forecast_mse``)."""
+        self.reset()
+        if len(self.r) == 1:
+            step1 = self.step1
+            return np.array([step1(z) for z in zs[:, 0].tolist()], dtype=np.float64)
+        step = self.step
+        return np.array([step(row) for row in zs.tolist()], dtype=np.float64)
+
     def negative_log_likelihood(self, zs: NDArray[np.float64]) -> float:
         """−Σ log N(y; 0, S) over a whole series from the prior; the state is left at its end.
 
@@ -611,6 +621,12 @@ class FastIMM:
         out = self._forecast_mean()
         self.forecast = out
         return out
+
+    def forecasts(self, zs: NDArray[np.float64]) -> NDArray[np.float64]:
+        """ψ̂[n + m] after each row of ``zs`` (N, k), from the prior (the filter is reset first)."""
+        self.reset()
+        step = self.step
+        return np.array([step(row) for row in zs.tolist()], dtype=np.float64)
 
     def negative_log_likelihood(self, zs: NDArray[np.float64]) -> float:
         """−Σ_n log Σ_j c̄_j L_j over a whole series from the prior (the ML objective).

@@ -12,7 +12,8 @@ Every classical predictor — ``Persistence``, ``KalmanPredictor``, ``KalmanFusi
       "arguments": {"model": "cv", "backend": "fast"},   # the other constructor arguments
       "config": {"dt": 0.0333…, "q": null, "r": 0.0004, "p0": [1.0, 4.0, 100.0], …},  # KalmanConfig
       "fitted": {"dt_": 0.0333…, "q_": 12.5, "r_": [0.0003], "nll_": -2.1},  # null: never fitted
-                                               # (+ "tau_": 0.31 for a DAMPED model or mode)
+                                               # (+ "tau_": 0.31 for a DAMPED model or mode,
+                                               #  "robust_": 3.0 with a robust update)
       "versions": {"teleop-intent": "0.1.0", "numpy": "2.2.6"}
     }
 
@@ -28,7 +29,8 @@ tag is a ``ValueError`` naming the file and the key. The class comes from the fi
 ``_CLASSES``; nothing in the file is executed or imported. The config's fields are read against
 the type annotations of the config dataclass, so a field added to ``KalmanConfig`` is saved and
 checked without changing this module. A field added after files were first written (``tau``, the
-DAMPED model's time constant; ``robust``, the threshold of the robust update) is listed in
+DAMPED model's time constant; ``robust``, the threshold of the robust update; ``fit_objective``
+and ``resolution``, how a fit chooses the parameters) is listed in
 ``_ADDED_CONFIG_FIELDS``: a file without it takes the field's default, so older files load as
 they did; every other field is required.
 """
@@ -71,8 +73,9 @@ _CLASSES: dict[str, type[BasePredictor]] = {
 #: Config fields added to the format after files were written without them: a file that lacks one
 #: takes the dataclass default (no other field may be missing). ``tau`` is unused by the models
 #: those files can hold (no DAMPED model or mode), so the default changes nothing they predict;
-#: ``robust``'s default None is the Gaussian update those files were written with.
-_ADDED_CONFIG_FIELDS = frozenset({"tau", "robust"})
+#: ``robust``'s default None is the Gaussian update those files were written with;
+#: ``fit_objective`` and ``resolution`` only steer a later ``fit``, not what a loaded filter predicts.
+_ADDED_CONFIG_FIELDS = frozenset({"tau", "robust", "fit_objective", "resolution"})
 #: The keys of a filter file, in the order they are written.
 _KEYS = ("format", "class", "name", "lookahead", "dt", "arguments", "config", "fitted", "versions")
 
@@ -99,6 +102,8 @@ def _fitted_names(pred: BasePredictor) -> tuple[str, ...]:
         names += ("tau_",)
     if isinstance(pred, IMMPredictor) and MotionModel.DAMPED in pred.modes:
         names += ("tau_",)
+    if getattr(getattr(pred, "config", None), "robust", None) is not None:
+        names += ("robust_",)
     return names
 
 
@@ -265,6 +270,8 @@ def _read_fitted(pred: BasePredictor, value: Any, file: Path) -> dict[str, Any] 
     names = _fitted_names(pred)
     if not isinstance(value, dict):
         raise fault(file, "fitted", f"null or an object with keys {list(names)}", value)
+    if "robust_" in names and "robust_" not in value:  # written before c was fitted: the config's c
+        names = tuple(n for n in names if n != "robust_")
     check_keys(value, dict.fromkeys(names), file, "fitted")
     out: dict[str, Any] = {}
     k = pred.n_streams
@@ -272,7 +279,7 @@ def _read_fitted(pred: BasePredictor, value: Any, file: Path) -> dict[str, Any] 
         v, key = value[name], f"fitted.{name}"
         if name == "nll_":
             out[name] = number(v, file, key, allow_null=True)
-        elif name in ("dt_", "tau_") or (name == "q_" and isinstance(pred, KalmanPredictor)):
+        elif name in ("dt_", "tau_", "robust_") or (name == "q_" and isinstance(pred, KalmanPredictor)):
             out[name] = number(v, file, key, positive=True)
         elif name == "r_":
             out[name] = array(v, file, key, (k,), positive=True)
@@ -300,6 +307,7 @@ def _restore(pred: BasePredictor, fitted: Mapping[str, Any]) -> None:
             r_=[float(v) for v in fitted["r_"]],
             nll_=fitted["nll_"],
             tau_=fitted.get("tau_"),
+            robust_=fitted.get("robust_"),
         )
     elif isinstance(pred, IMMPredictor):
         pred._set_fitted(
@@ -309,6 +317,7 @@ def _restore(pred: BasePredictor, fitted: Mapping[str, Any]) -> None:
             transition_matrix_=fitted["transition_matrix_"],
             nll_=fitted["nll_"],
             tau_=fitted.get("tau_"),
+            robust_=fitted.get("robust_"),
         )
     pred._fitted = True
 

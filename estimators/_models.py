@@ -70,6 +70,7 @@ __all__ = [
     "TAU_MAX",
     "TAU_MIN_FRAMES",
     "Backend",
+    "FitObjective",
     "MotionModel",
     "check_tau",
     "check_transition",
@@ -109,6 +110,21 @@ class Backend(str, enum.Enum):
 
     FAST = "fast"
     FILTERPY = "filterpy"
+
+
+class FitObjective(str, enum.Enum):
+    """What ``fit`` chooses a filter's parameters by (``estimators._fitting``).
+
+    ``LIKELIHOOD``: the maximum likelihood of the one-step innovations on the training series,
+    whatever lookahead the filter forecasts at (the default). ``FORECAST``: the mean squared
+    error of the filter's m-step forecast ψ̂[n + m] against the reference ψ[n + m] (or the
+    stream's own later measurement where there is no reference) on the validation series, at
+    the filter's lookahead m when ``fit`` is called: the quantity an evaluation scores. The
+    search starts from the likelihood's optimum, which also gives R.
+    """
+
+    LIKELIHOOD = "likelihood"
+    FORECAST = "forecast"
 
 
 #: Process-noise intensity q of each model until ``fit`` learns one (units as in the module
@@ -271,9 +287,7 @@ def process_noise(model: MotionModel, dt: float, q: float, tau: float | None = N
     return Q
 
 
-def forecast_row(
-    F: NDArray[np.float64], Q: NDArray[np.float64], m: int
-) -> tuple[NDArray[np.float64], float]:
+def forecast_row(F: NDArray[np.float64], Q: NDArray[np.float64], m: int) -> tuple[NDArray[np.float64], float]:
     """What an m-step forecast of ψ needs: the first row of F^m and the added variance.
 
     The m-step prediction of the state is ``x_m = F^m x`` with covariance
@@ -316,6 +330,4 @@ def check_transition(M: NDArray[np.float64], what: str = "transition matrix") ->
         raise ValueError(f"{what} must hold probabilities in [0, 1], got {M.tolist()}")
     rows = M.sum(axis=1)
     if not np.allclose(rows, 1.0, rtol=0, atol=1e-12):
-        raise ValueError(
-            f"{what}: rows must sum to 1 (M[i, j] = P(mode i -> mode j)); row sums {rows.tolist()}"
-        )
+        raise ValueError(f"{what}: rows must sum to 1 (M[i, j] = P(mode i -> mode j)); row sums {rows.tolist()}")

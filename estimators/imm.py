@@ -49,6 +49,7 @@ import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from filterpy.kalman import IMMEstimator, KalmanFilter
@@ -59,17 +60,24 @@ from scipy.special import expit, logit
 from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead
 from estimators._fast import LIKELIHOOD_FLOOR, FastIMM, pack_f, pack_q, pack_state, unpack_state
 from estimators._fitting import (
+    FORECAST_FRAMES,
+    ROBUST_RANGE,
+    data_fingerprint,
     fit_chunks,
     has_observations,
     minimize_log,
     reference_r,
+    resolution_floor,
+    self_referenced,
     training_dt,
+    warn_at_bound,
 )
 from estimators._models import (
     DEFAULT_Q,
     DEFAULT_TAU,
     DIM_X,
     Backend,
+    FitObjective,
     MotionModel,
     check_tau,
     check_transition,
@@ -80,14 +88,21 @@ from estimators._models import (
     transition_matrix,
 )
 from estimators.interface import BasePredictor, Series
-from estimators.kalman import SequentialKalmanFilter, fit_kalman_noise, stream_r
+from estimators.kalman import (
+    SequentialKalmanFilter,
+    choose_forecast_data,
+    fit_kalman_noise,
+    forecast_search,
+    stream_r,
+    tau_bounds,
+)
 
 __all__ = ["DAMPED_MODES", "IMMConfig", "IMMPredictor"]
 
 _NAN = float("nan")
 _LN10 = math.log(10.0)
 _DEFAULT_MODES = (MotionModel.HOLD, MotionModel.CV, MotionModel.CA)
-#: The modes of the damped IMM: hold, a rotation that runs down (DAMPED), a steady rotation (CV).
+#: The modes of the damped IMM: hold, and a rotation that runs down (DAMPED).
 DAMPED_MODES = (MotionModel.HOLD, MotionModel.DAMPED)
 
 
@@ -99,7 +114,7 @@ class IMMConfig:
     ----------
     modes : tuple of MotionModel
         The modes, in the order of ``mode_probabilities``: hold, move (CV), accelerate (CA);
-        ``DAMPED_MODES`` (``IMMConfig.damped()``) for hold, damped move (DAMPED), move (CV).
+        ``DAMPED_MODES`` (``IMMConfig.damped()``) for hold and damped move (DAMPED).
     q : tuple of float or None
         Process-noise intensity of each mode before ``fit``; None takes each model's
         ``DEFAULT_Q``.
@@ -138,6 +153,13 @@ class IMMConfig:
         (Huber) update of ``KalmanConfig.robust`` on its own innovation, and its likelihood is
         N(y_j; 0, S'_j) with the inflated S'_j of the update it made (module docstring); ``fit``
         uses that likelihood and a robust R. The default name gets ``Robust`` appended.
+    fit_objective : FitObjective or str
+        ``"likelihood"`` (default) or ``"forecast"``: after the likelihood, the q of every mode,
+        the stay probability (unless ``transition`` is given) and τ are chosen again by the
+        m-step forecast MSE on the validation series (``KalmanConfig.fit_objective``).
+    resolution : float or None
+        The sensor's quantisation step (rad), the floor of a searched R
+        (``KalmanConfig.resolution``).
     """
 
     modes: tuple[MotionModel, ...] = _DEFAULT_MODES
@@ -154,6 +176,8 @@ class IMMConfig:
     search_decades: float = 3.0
     tau: float = DEFAULT_TAU
     robust: float | None = None
+    fit_objective: FitObjective = FitObjective.LIKELIHOOD
+    resolution: float | None = None
 
     @classmethod
     def damped(cls, **settings: object) -> IMMConfig:
@@ -199,6 +223,11 @@ class IMMConfig:
         check_tau(self.tau, "IMMConfig: tau")
         if self.robust is not None and not _positive(self.robust):
             raise ValueError(f"IMMConfig: robust must be None or a finite number > 0, got {self.robust!r}")
+        object.__setattr__(
+            self, "fit_objective", coerce_enum(self.fit_objective, FitObjective, "IMMConfig: fit_objective")
+        )
+        if self.resolution is not None and not _positive(self.resolution):
+            raise ValueError(f"IMMConfig: resolution must be None or a number > 0 (rad), got {self.resolution!r}")
 
 
 def _positive(value: object) -> bool:
@@ -474,6 +503,7 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
         )
         self._mu0 = list(cfg.mu0) if cfg.mu0 is not None else [1.0 / n] * n
         self._tau = cfg.tau if self._damped else None
+        self._c = cfg.robust
         self._build()
 
     @property
@@ -500,7 +530,7 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
     def _build(self) -> None:
         self._engine = make_imm_engine(
             self.modes, self._dt, self._q, self._M, self._r, self.config.p0, self._mu0,
-            self._m, self.backend, self._tau, self.config.robust,
+            self._m, self.backend, self._tau, self._c,
         )  # fmt: skip
 
     # -- state ------------------------------------------------------------------------------
@@ -568,29 +598,95 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
 
     # -- the algorithm ----------------------------------------------------------------------
     def _fit(self, train: list[Series], val: list[Series] | None) -> None:
-        """Maximum likelihood of the innovations on ``train`` (val is not needed).
+        """Maximum likelihood of the innovations on ``train``, then (``fit_objective="forecast"``)
+        the m-step forecast error on ``val``.
 
-        1. R of each stream from its error against the reference ψ (``_fitting.reference_r``);
+        1. R of each stream from its error against the reference ψ (``_fitting.reference_r``),
+           or, for a self-referenced stream, searched with the first moving mode's q;
         2. q of each CV / CA / DAMPED mode: the maximum-likelihood q of a single Kalman filter of
            that model (cheap, and the IMM's search starts there); DAMPED also takes that
            filter's τ;
         3. q of the HOLD modes and the stay probability of M: maximum likelihood of the IMM's own
            innovations, log Σ_j c̄_j L_j, by bounded searches over log q and logit p_stay, in
-           turn (on ``max_fit_frames`` frames). A ``config.transition`` is kept as given.
+           turn (on ``max_fit_frames`` frames). A ``config.transition`` is kept as given;
+        4. with the forecast objective: log q of every mode, logit p_stay and log τ together, by
+           Nelder-Mead from step 3's optimum on the m-step forecast MSE (R kept).
+
+        Steps 1-3 do not depend on the lookahead and are reused when the same training data are
+        fitted again at another m.
         """
+        cfg = self.config
+        key = data_fingerprint(train, cfg, type(self).__name__)
+        cached = getattr(self, "_likelihood_fit", None)
+        if cached is not None and cached[0] == key:
+            dt, r, q, p_stay, tau, nll_, at_ml, own = cached[1]
+        else:
+            dt, r, q, p_stay, tau, nll_, at_ml, own = self._fit_likelihood(train)
+            self._likelihood_fit = (key, (dt, r, q, p_stay, tau, nll_, at_ml, own))
+        q = list(q)
+        n = len(self.modes)
+        info: dict[str, Any] = {
+            "objective": FitObjective.LIKELIHOOD.value,
+            "lookahead": self._m,
+            "self_referenced": list(own),
+            "likelihood": {
+                "q": list(q),
+                "tau": tau,
+                "r": list(r),
+                "p_stay": p_stay,
+                "nll": nll_,
+                "at_bound": list(at_ml),
+            },
+        }
+        at_bound = list(at_ml)
+        c = cfg.robust
+        if cfg.fit_objective is FitObjective.FORECAST:
+            blocks, where = choose_forecast_data(train, val, self._m, FORECAST_FRAMES)
+            info["forecast_data"] = where
+            if not blocks:
+                warnings.warn(
+                    f"{self.name}: too few frames with a target {self._m} frames on for the forecast"
+                    " objective; keeping the likelihood's parameters",
+                    stacklevel=3,
+                )
+            else:
+                q, p_stay, tau, c, mse, at_f = self._fit_forecast(blocks, dt, r, q, p_stay, tau)
+                at_bound = [a for a in at_bound if a.startswith("r[")] + list(at_f)
+                info.update(objective=FitObjective.FORECAST.value, forecast_mse=mse)
+        info["at_bound"] = at_bound
+        M = self._M if cfg.transition is not None else stay_matrix(n, p_stay)
+        self._set_fitted(dt_=dt, r_=r, q_=q, transition_matrix_=M, nll_=nll_, tau_=tau, robust_=c)
+        self._fit_info = info
+        warn_at_bound(self.name, at_bound)
+
+    @property
+    def fit_info(self) -> dict[str, Any] | None:
+        """How the last ``fit`` in this process chose the parameters (None before one, and for a
+        filter loaded from a file): as ``KalmanPredictor.fit_info``; ``likelihood`` adds
+        ``p_stay``, and the parameter names are ``q[j]`` (mode j), ``p_stay``, ``tau``, ``r[c]``."""
+        return getattr(self, "_fit_info", None)
+
+    def _fit_likelihood(
+        self, train: list[Series]
+    ) -> tuple[float, list[float], list[float], float, float | None, float, tuple[str, ...], list[bool]]:
+        """Steps 1-3 of ``_fit``: dt, R, q, p_stay, τ, the nll per frame, the parameters on a
+        bound and which streams are self-referenced."""
         cfg = self.config
         dt = training_dt(train, self.name)
         ref = reference_r(train, cfg.robust is not None) if cfg.fit_r_from_reference else [None] * self.n_streams
+        own = self_referenced(train) if cfg.fit_r_from_reference else [False] * self.n_streams
         r = [v if v is not None else d for v, d in zip(ref, stream_r(cfg.r, len(ref), self.name))]
         free = [c for c, v in enumerate(ref) if v is None]
+        floors = [resolution_floor(train, c, cfg.resolution) for c in free]
         q = list(cfg.q) if cfg.q is not None else [DEFAULT_Q[mode] for mode in self.modes]
         single: dict[MotionModel, float] = {}
         tau = cfg.tau if self._damped else None
+        at: list[str] = []
         for j, mode in enumerate(self.modes):
             if mode is MotionModel.HOLD:
                 continue
             if mode not in single:
-                qj, rj, _, tau_j = fit_kalman_noise(
+                found = fit_kalman_noise(
                     mode,
                     train,
                     dt,
@@ -602,12 +698,15 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
                     cfg.search_decades + 1.0,
                     cfg.tau,
                     cfg.robust,
+                    floors,
                 )
-                single[mode] = qj
+                single[mode] = found.q
                 if mode is MotionModel.DAMPED:
-                    tau = tau_j
+                    tau = found.tau
+                    at += ["tau"] if "tau" in found.at_bound else []
                 if free:  # R searched with the first moving model; kept from then on
-                    r, free = rj, []
+                    r, free, floors = found.r, [], []
+                    at += [a for a in found.at_bound if a.startswith("r[")]
             q[j] = single[mode]
         n = len(self.modes)
         p_stay = cfg.p_stay
@@ -624,7 +723,7 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
             warnings.warn(
                 f"{self.name}: no finite observation in the training series; keeping the default"
                 " noise levels and transition matrix",
-                stacklevel=3,
+                stacklevel=4,
             )
         else:
             if hold:
@@ -636,16 +735,63 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
                         qq[j] = math.exp(theta[0])
                     return nll(qq, p_stay)
 
-                (t,) = minimize_log(nll_hold, [math.log(q_hold)], [cfg.search_decades * _LN10], 0.15, 40)
+                found_h = minimize_log(nll_hold, [math.log(q_hold)], [cfg.search_decades * _LN10], 0.15, 40)
                 for j in hold:
-                    q[j] = math.exp(t)
+                    q[j] = math.exp(float(found_h.theta[0]))
+                at += [f"q[{j}]" for j in hold] if found_h.at_bound[0] else []
             if cfg.transition is None:
-                (t,) = minimize_log(lambda th: nll(q, float(expit(th[0]))), [float(logit(p_stay))], [4.0], 0.15, 40)
-                p_stay = float(expit(t))
-        M = self._M if cfg.transition is not None else stay_matrix(n, p_stay)
+                found_p = minimize_log(lambda th: nll(q, float(expit(th[0]))), [float(logit(p_stay))], [4.0], 0.15, 40)
+                p_stay = float(expit(float(found_p.theta[0])))
+                at += ["p_stay"] if found_p.at_bound[0] else []
         n_obs = int(sum(np.isfinite(c).any(axis=1).sum() for c in chunks))
         nll_ = nll(q, p_stay) / n_obs if n_obs else _NAN
-        self._set_fitted(dt_=dt, r_=r, q_=q, transition_matrix_=M, nll_=nll_, tau_=tau)
+        return dt, r, q, p_stay, tau, nll_, tuple(at), own
+
+    def _fit_forecast(
+        self,
+        blocks: list[tuple[NDArray[np.float64], NDArray[np.float64]]],
+        dt: float,
+        r: list[float],
+        q: list[float],
+        p_stay: float,
+        tau: float | None,
+    ) -> tuple[list[float], float, float | None, float | None, float, tuple[str, ...]]:
+        """Step 4 of ``_fit``: q, p_stay, τ, c, the forecast MSE and the parameters on an edge."""
+        cfg = self.config
+        n = len(self.modes)
+        m = self._m
+        params: list[tuple[str, float, float | None, float | None]] = [
+            (f"q[{j}]", math.log(v), None, None) for j, v in enumerate(q)
+        ]
+        idx: dict[str, int] = {}
+        if cfg.transition is None:
+            idx["p_stay"] = len(params)
+            params.append(("p_stay", float(logit(p_stay)), float(logit(p_stay)) - 4.0, float(logit(p_stay)) + 4.0))
+        if tau is not None:
+            lo, hi = tau_bounds(dt)
+            idx["tau"] = len(params)
+            params.append(("tau", math.log(tau), math.log(lo), math.log(hi)))
+        if cfg.robust is not None:
+            idx["robust"] = len(params)
+            params.append(("robust", math.log(cfg.robust), math.log(ROBUST_RANGE[0]), math.log(ROBUST_RANGE[1])))  # type: ignore[arg-type]
+
+        def unpack(theta: NDArray[np.float64]) -> tuple[list[float], float, float | None, float | None]:
+            qq = [math.exp(t) for t in theta[:n]]
+            ps = float(expit(theta[idx["p_stay"]])) if "p_stay" in idx else p_stay
+            t = math.exp(theta[idx["tau"]]) if "tau" in idx else None
+            c = math.exp(theta[idx["robust"]]) if "robust" in idx else None
+            return qq, ps, t, c
+
+        def make(theta: NDArray[np.float64]) -> FastIMM:
+            qq, ps, t, c = unpack(theta)
+            M = self._M if cfg.transition is not None else stay_matrix(n, ps)
+            e = make_imm_engine(self.modes, dt, qq, M, r, cfg.p0, self._mu0, m, Backend.FAST, t, c)
+            assert isinstance(e, FastIMM)
+            return e
+
+        theta, mse, at = forecast_search(make, blocks, m, params, cfg.search_decades * _LN10)
+        qq, ps, t, c = unpack(theta)
+        return qq, ps, t, c, mse, at
 
     def _set_fitted(
         self,
@@ -656,15 +802,23 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
         transition_matrix_: NDArray[np.float64],
         nll_: float,
         tau_: float | None = None,
+        robust_: float | None = None,
     ) -> None:
         """Take the fitted parameters (from ``_fit``, or from a saved file) and rebuild the filter.
 
         ``tau_`` is given where there is a DAMPED mode (and only there: ``ValueError`` otherwise).
+        ``robust_`` is the robust update's threshold c where ``config.robust`` is set (None: the
+        configured c); ignored otherwise.
         """
         if (tau_ is not None) != self._damped:
             raise ValueError(f"{self.name}: tau_ is fitted where a mode is DAMPED, and only there")
         if tau_ is not None:
             self.tau_ = self._tau = check_tau(tau_, f"{self.name}: tau_")
+        if self.config.robust is not None:
+            c = self.config.robust if robust_ is None else robust_
+            if not _positive(c):
+                raise ValueError(f"{self.name}: robust_ must be a finite number > 0, got {c!r}")
+            self.robust_ = self._c = float(c)
         self.dt_ = dt_
         self.r_ = np.asarray(r_, dtype=np.float64)
         self.q_ = np.asarray(q_, dtype=np.float64)

@@ -15,8 +15,10 @@ ahead without touching the filter: ψ̂[n + m] = (F^m x)[0] with variance
 to 1e-9 on every output (tests/test_estimators_equivalence.py).
 
 ``fit`` learns R of each stream from its error against the reference ψ of the training series
-and the process-noise intensity q by maximum likelihood of the innovations (``_fitting``); a
-DAMPED filter learns its τ with q, by the same likelihood.
+(searched with q instead where the reference is the stream itself) and the process-noise
+intensity q by maximum likelihood of the innovations (``_fitting``); a DAMPED filter learns its
+τ with q, by the same likelihood. With ``fit_objective="forecast"`` q (and τ) are then chosen
+again by the m-step forecast error on the validation series; ``fit_info`` says what was done.
 
 **Coasting through a dropout** (DAMPED against CV). Through k missing frames a Kalman filter
 only predicts, so its forecast follows its model from the last estimate (ψ, ψ̇): CV's moves on
@@ -63,8 +65,9 @@ from __future__ import annotations
 import math
 import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -74,11 +77,22 @@ from numpy.typing import ArrayLike, NDArray
 from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead
 from estimators._fast import FastKalman, pack_f, pack_q, pack_state, unpack_state
 from estimators._fitting import (
+    FORECAST_EVALS,
+    FORECAST_FRAMES,
+    ROBUST_RANGE,
+    count_forecast_pairs,
+    data_fingerprint,
     fit_chunks,
+    forecast_blocks,
+    forecast_mse,
     has_observations,
     minimize_log,
+    near_edge,
     reference_r,
+    resolution_floor,
+    self_referenced,
     training_dt,
+    warn_at_bound,
 )
 from estimators._models import (
     DEFAULT_Q,
@@ -87,6 +101,7 @@ from estimators._models import (
     TAU_MAX,
     TAU_MIN_FRAMES,
     Backend,
+    FitObjective,
     MotionModel,
     check_tau,
     coerce_enum,
@@ -143,6 +158,15 @@ class KalmanConfig:
         marker's usual noise) moves ψ by at most 3 √S. ``fit`` then maximises the likelihood of
         the robust filter, and R from the reference is a robust scale (``_fitting.reference_r``).
         The default name gets ``Robust`` appended.
+    fit_objective : FitObjective or str
+        What ``fit`` chooses q (and τ) by (``_models.FitObjective``): ``"likelihood"`` (default),
+        the maximum likelihood of the one-step innovations on the training series;
+        ``"forecast"``, then the m-step forecast MSE on the validation series (the training
+        series where there is none) at the lookahead the filter has when ``fit`` is called.
+    resolution : float or None
+        The sensor's quantisation step (rad): R searched by ``fit`` (a self-referenced stream's,
+        or with ``fit_r_from_reference=False``) stays above resolution² / 12. None: the step
+        found in the training readings, if any (``_fitting.resolution_floor``).
     """
 
     dt: float = 1.0 / 30.0
@@ -154,8 +178,15 @@ class KalmanConfig:
     search_decades: float = 4.0
     tau: float = DEFAULT_TAU
     robust: float | None = None
+    fit_objective: FitObjective = FitObjective.LIKELIHOOD
+    resolution: float | None = None
 
     def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "fit_objective", coerce_enum(self.fit_objective, FitObjective, "KalmanConfig: fit_objective")
+        )
+        if self.resolution is not None:
+            _check_positive("KalmanConfig: resolution", self.resolution)
         _check_positive("dt", self.dt)
         if self.robust is not None:
             _check_positive("KalmanConfig: robust", self.robust)
@@ -400,6 +431,16 @@ def tau_bounds(dt: float) -> tuple[float, float]:
     return TAU_MIN_FRAMES * dt, max(TAU_MAX, TAU_MIN_FRAMES * dt)
 
 
+class NoiseFit(NamedTuple):
+    """What ``fit_kalman_noise`` found (see there)."""
+
+    q: float
+    r: list[float]
+    nll: float
+    tau: float | None
+    at_bound: tuple[str, ...]
+
+
 def fit_kalman_noise(
     model: MotionModel,
     train: Sequence[Series],
@@ -412,26 +453,25 @@ def fit_kalman_noise(
     decades: float,
     tau0: float | None = None,
     robust: float | None = None,
-) -> tuple[float, list[float], float, float | None]:
+    r_floor: Sequence[float] | None = None,
+) -> NoiseFit:
     """Maximum-likelihood q (and R of the streams in ``free_r``, and a DAMPED model's τ) of a
     Kalman filter of ``model``.
 
     Minimises −Σ log N(y_n; 0, S_n) of the one-step innovations over the training frames
     (``fit_chunks``), in log-parameters, on the fast backend. q and R span their start
-    × 10^(± ``decades``); τ (DAMPED, starting at ``tau0``) spans ``tau_bounds(dt)``. With
-    ``robust`` (c), the likelihood is the robust filter's (each S that of the update it made).
+    × 10^(± ``decades``), R never below ``r_floor`` (one value per stream in ``free_r``); τ
+    (DAMPED, starting at ``tau0``) spans ``tau_bounds(dt)``. With ``robust`` (c), the
+    likelihood is the robust filter's (each S that of the update it made).
 
     Returns
     -------
-    q : float
-        The intensity found.
-    r : list of float
-        R of every stream (those not in ``free_r`` as given in ``r0``).
-    nll : float
-        The negative log-likelihood per observed frame at the optimum (NaN with no observation).
-    tau : float or None
-        The DAMPED model's time constant found (s); ``tau0`` where nothing was observed; None
-        for the other models.
+    NoiseFit
+        ``q``; ``r`` of every stream (those not in ``free_r`` as given in ``r0``); ``nll``, the
+        negative log-likelihood per observed frame at the optimum (NaN with no observation);
+        ``tau``, the DAMPED model's time constant (s; ``tau0`` where nothing was observed, None
+        for the other models); ``at_bound``, the parameters that ended on an edge of their
+        search (``"q"``, ``"tau"``, ``"r[c]"``).
     """
     chunks = fit_chunks(train, max_frames)
     r = [float(v) for v in r0]
@@ -447,7 +487,7 @@ def fit_kalman_noise(
             f"Kalman {model.name}: no finite observation in the training series; keeping the default noise levels",
             stacklevel=3,
         )
-        return q0, r, _NAN, tau0
+        return NoiseFit(q0, r, _NAN, tau0, ())
     n_obs = int(sum(np.isfinite(c).any(axis=1).sum() for c in chunks))
     # θ = [log q, (log τ,) log R of each free stream]
     n_tau = 1 if damped else 0
@@ -468,17 +508,79 @@ def fit_kalman_noise(
 
     start = [math.log(q0)]
     half = [decades * _LN10]
+    names = ["q"]
     if damped:
         start.append(math.log(tau0))
         half.append(max(math.log(tau0) - log_lo, log_hi - math.log(tau0)))
-    start += [math.log(r[c]) for c in free_r]
+        names.append("tau")
+    floors = list(r_floor) if r_floor is not None else [None] * len(free_r)
+    if len(floors) != len(free_r):
+        raise ValueError(f"r_floor has {len(floors)} values for {len(free_r)} free stream(s)")
+    start += [math.log(max(r[c], f if f is not None else 0.0)) for c, f in zip(free_r, floors)]
     half += [decades * _LN10] * len(free_r)
-    theta = minimize_log(nll, start, half, xatol=0.05, max_evals=200)
+    names += [f"r[{c}]" for c in free_r]
+    lower = [None] * (1 + n_tau) + [None if f is None else math.log(f) for f in floors]
+    found = minimize_log(nll, start, half, xatol=0.05, max_evals=200, lower=lower)
+    theta = found.theta
+    at = list(found.at_bound)
+    if damped:  # on τ's own range, not the wider box of the search
+        at[1] = near_edge(float(theta[1]), log_lo, log_hi)
     q, r, tau = unpack(theta)
-    return q, r, nll(theta) / n_obs, tau
+    return NoiseFit(q, r, nll(theta) / n_obs, tau, tuple(n for n, b in zip(names, at) if b))
 
 
-# -- the predictor ------------------------------------------------------------------------------
+def forecast_search(
+    make: Callable[[NDArray[np.float64]], Any],
+    blocks: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
+    m: int,
+    params: Sequence[tuple[str, float, float | None, float | None]],
+    half_q: float,
+) -> tuple[NDArray[np.float64], float, tuple[str, ...]]:
+    """Minimise the m-step forecast MSE on ``blocks`` over log-parameters θ (``minimize_log``,
+    ``FORECAST_EVALS`` evaluations), where ``make(θ)`` builds the fast engine.
+
+    ``params`` holds (name, start, low, high) of each log-parameter: a parameter with edges is
+    searched between them, one without (None, None) over start ± ``half_q``. Returns the
+    optimum, its MSE and the names of the parameters on an edge.
+    """
+
+    def mse(theta: NDArray[np.float64]) -> float:
+        return forecast_mse(make(theta).forecasts, blocks, m)
+
+    start = [p[1] for p in params]
+    half = [half_q if p[2] is None else max(p[1] - p[2], p[3] - p[1]) for p in params]  # type: ignore[operator]
+    found = minimize_log(
+        mse, start, half, 0.05, FORECAST_EVALS, lower=[p[2] for p in params], upper=[p[3] for p in params]
+    )
+    return found.theta, float(mse(found.theta)), tuple(p[0] for p, b in zip(params, found.at_bound) if b)
+
+
+def choose_forecast_data(
+    train: Sequence[Series], val: Sequence[Series] | None, m: int, max_frames: int
+) -> tuple[list[tuple[NDArray[np.float64], NDArray[np.float64]]], str]:
+    """The blocks the forecast objective scores on and where they come from: the validation and
+    the training series together (``"validation+training"``; ``"training"`` without validation
+    series), if they hold at least ``MIN_FORECAST_PAIRS`` scorable frames at m, else none
+    (``"none"``).
+
+    The validation series come first, and the blocks are spread over all series
+    (``forecast_blocks``). The validation part alone is not enough: in a split in time it is a
+    short stretch of each session, and on the project's own world an IMM tuned on it alone (vis
+    stream, m = 1) reached a validation MSE of 5.0e-5 rad² and 2.0e-3 on the sessions' other
+    frames, where the likelihood's parameters gave 7.3e-4 and 1.7e-3: a handful of parameters
+    chosen on a few seconds of each session overfit them.
+    """
+    pooled = [*(val or []), *train]
+    blocks = forecast_blocks(pooled, max_frames)
+    if count_forecast_pairs(blocks, m) >= MIN_FORECAST_PAIRS:
+        return blocks, "validation+training" if val else "training"
+    return [], "none"
+
+
+#: The forecast objective needs at least this many frames with a finite target m frames on.
+MIN_FORECAST_PAIRS = 50
+
+
 class KalmanPredictor(SavedAsFilterFile, BasePredictor):
     """ψ̂[n + m] from a Kalman filter with a constant-velocity, constant-acceleration or damped model.
 
@@ -571,6 +673,7 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
         self._dt = cfg.dt
         self._q = cfg.q if cfg.q is not None else DEFAULT_Q[self.model]
         self._tau = cfg.tau if self.model is MotionModel.DAMPED else None
+        self._c = cfg.robust
         self._r = stream_r(cfg.r, self.n_streams, self.name)
         self._build()
 
@@ -591,7 +694,7 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
     def _build(self) -> None:
         self._engine = make_kalman_engine(
             self.model, self._dt, self._q, self._r, self.config.p0, self._m, self.backend, self._tau,
-            self.config.robust,
+            self._c,
         )  # fmt: skip
 
     @property
@@ -653,26 +756,116 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
 
     # -- the algorithm ----------------------------------------------------------------------
     def _fit(self, train: list[Series], val: list[Series] | None) -> None:
-        # val is not needed: every parameter is a maximum-likelihood estimate on train.
+        # 1. the likelihood stage (reused at another lookahead on the same training data)
         cfg = self.config
-        dt = training_dt(train, self.name)
-        robust = cfg.robust is not None
-        ref = reference_r(train, robust) if cfg.fit_r_from_reference else [None] * self.n_streams
-        r0 = [v if v is not None else d for v, d in zip(ref, stream_r(cfg.r, len(ref), self.name))]
-        free = [c for c, v in enumerate(ref) if v is None]
-        q0 = cfg.q if cfg.q is not None else DEFAULT_Q[self.model]
-        q, r, nll, tau = fit_kalman_noise(
-            self.model, train, dt, q0, r0, free, cfg.p0, cfg.max_fit_frames, cfg.search_decades, cfg.tau,
-            cfg.robust,
-        )  # fmt: skip
-        self._set_fitted(dt_=dt, q_=q, r_=r, nll_=nll, tau_=tau)
+        key = data_fingerprint(train, cfg, self.model, type(self).__name__)
+        cached = getattr(self, "_likelihood_fit", None)
+        if cached is not None and cached[0] == key:
+            dt, ml, own = cached[1]
+        else:
+            dt = training_dt(train, self.name)
+            robust = cfg.robust is not None
+            ref = reference_r(train, robust) if cfg.fit_r_from_reference else [None] * self.n_streams
+            own = self_referenced(train) if cfg.fit_r_from_reference else [False] * self.n_streams
+            r0 = [v if v is not None else d for v, d in zip(ref, stream_r(cfg.r, len(ref), self.name))]
+            free = [c for c, v in enumerate(ref) if v is None]
+            floors = [resolution_floor(train, c, cfg.resolution) for c in free]
+            q0 = cfg.q if cfg.q is not None else DEFAULT_Q[self.model]
+            ml = fit_kalman_noise(
+                self.model, train, dt, q0, r0, free, cfg.p0, cfg.max_fit_frames, cfg.search_decades, cfg.tau,
+                cfg.robust, floors,
+            )  # fmt: skip
+            self._likelihood_fit = (key, (dt, ml, own))
+        q, tau, c, at_bound = ml.q, ml.tau, cfg.robust, list(ml.at_bound)
+        info: dict[str, Any] = {
+            "objective": FitObjective.LIKELIHOOD.value,
+            "lookahead": self._m,
+            "self_referenced": list(own),
+            "likelihood": {"q": ml.q, "tau": ml.tau, "r": list(ml.r), "nll": ml.nll, "at_bound": list(ml.at_bound)},
+        }
+        # 2. the forecast stage: q (and τ) again by the m-step error, R kept
+        if cfg.fit_objective is FitObjective.FORECAST:
+            blocks, where = choose_forecast_data(train, val, self._m, FORECAST_FRAMES)
+            info["forecast_data"] = where
+            if not blocks:
+                warnings.warn(
+                    f"{self.name}: too few frames with a target {self._m} frames on for the forecast"
+                    " objective; keeping the likelihood's parameters",
+                    stacklevel=3,
+                )
+            else:
+                q, tau, c, mse, at_f = self._fit_forecast(blocks, dt, ml.r, q, tau)
+                at_bound = [n for n in at_bound if n.startswith("r[")] + list(at_f)
+                info.update(objective=FitObjective.FORECAST.value, forecast_mse=mse)
+        info["at_bound"] = at_bound
+        self._set_fitted(dt_=dt, q_=q, r_=ml.r, nll_=ml.nll, tau_=tau, robust_=c)
+        self._fit_info = info
+        warn_at_bound(self.name, at_bound)
+
+    def _fit_forecast(
+        self,
+        blocks: list[tuple[NDArray[np.float64], NDArray[np.float64]]],
+        dt: float,
+        r: list[float],
+        q: float,
+        tau: float | None,
+    ) -> tuple[float, float | None, float | None, float, tuple[str, ...]]:
+        """The forecast stage of ``_fit``: log q (log τ, log c) by the m-step forecast MSE, R
+        kept; q, τ, c, the MSE and the parameters on an edge."""
+        cfg = self.config
+        m = self._m
+        params: list[tuple[str, float, float | None, float | None]] = [("q", math.log(q), None, None)]
+        if tau is not None:
+            lo, hi = tau_bounds(dt)
+            params.append(("tau", math.log(tau), math.log(lo), math.log(hi)))
+        if cfg.robust is not None:
+            params.append(("robust", math.log(cfg.robust), math.log(ROBUST_RANGE[0]), math.log(ROBUST_RANGE[1])))  # type: ignore[arg-type]
+        i_tau = 1 if tau is not None else None
+        i_c = len(params) - 1 if cfg.robust is not None else None
+
+        def unpack(theta: NDArray[np.float64]) -> tuple[float, float | None, float | None]:
+            return (
+                math.exp(theta[0]),
+                math.exp(theta[i_tau]) if i_tau is not None else None,
+                math.exp(theta[i_c]) if i_c is not None else None,
+            )
+
+        def make(theta: NDArray[np.float64]) -> FastKalman:
+            qq, t, c = unpack(theta)
+            e = make_kalman_engine(self.model, dt, qq, r, cfg.p0, m, Backend.FAST, t, c)
+            assert isinstance(e, FastKalman)
+            return e
+
+        theta, mse, at = forecast_search(make, blocks, m, params, cfg.search_decades * _LN10)
+        qq, t, c = unpack(theta)
+        return qq, t, c, mse, at
+
+    @property
+    def fit_info(self) -> dict[str, Any] | None:
+        """How the last ``fit`` in this process chose the parameters (None before one, and for a
+        filter loaded from a file): ``objective`` (``"likelihood"`` or ``"forecast"``),
+        ``lookahead`` (m at fit time), ``self_referenced`` (per stream: R searched, not taken
+        from the reference), ``likelihood`` (that stage's q, τ, R, nll and bounds), with the
+        forecast objective ``forecast_data`` (``"validation"``, ``"training"`` or ``"none"``)
+        and ``forecast_mse`` (rad²), and ``at_bound``: the parameters in use that ended on an
+        edge of their search (a ``FitBoundWarning`` names them too)."""
+        return getattr(self, "_fit_info", None)
 
     def _set_fitted(
-        self, *, dt_: float, q_: float, r_: Sequence[float], nll_: float, tau_: float | None = None
+        self,
+        *,
+        dt_: float,
+        q_: float,
+        r_: Sequence[float],
+        nll_: float,
+        tau_: float | None = None,
+        robust_: float | None = None,
     ) -> None:
         """Take the fitted parameters (from ``_fit``, or from a saved file) and rebuild the filter.
 
         ``tau_`` is given for a DAMPED model (and only for it: ``ValueError`` otherwise).
+        ``robust_`` is the robust update's threshold c in use where ``config.robust`` is set
+        (None: the configured c; the forecast objective fits it); ignored otherwise.
         """
         if (tau_ is not None) != (self.model is MotionModel.DAMPED):
             raise ValueError(f"{self.name}: tau_ is fitted for a DAMPED model only (model {self.model.name})")
@@ -680,6 +873,10 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
         self._dt, self._q, self._r = dt_, q_, list(r_)
         if tau_ is not None:
             self.tau_ = self._tau = check_tau(tau_, f"{self.name}: tau_")
+        if self.config.robust is not None:
+            c = self.config.robust if robust_ is None else robust_
+            _check_positive(f"{self.name}: robust_", c)
+            self.robust_ = self._c = float(c)
         self._build()
 
     def _reset(self) -> None:
