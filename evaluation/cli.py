@@ -473,6 +473,8 @@ def _run_config(args: argparse.Namespace, file=None):
         kw["split"] = args.split
     if getattr(args, "folds", None) is not None:
         kw["folds"] = args.folds
+    if getattr(args, "fit_objective", None) is not None:
+        kw["fit_objective"] = args.fit_objective
     if kw.get("preset") == "quick":  # smaller statistics for the first look, unless the file sets them
         kw.setdefault("bootstrap_reps", 200)
         kw.setdefault("timing_steps", 500)
@@ -725,6 +727,11 @@ def _add_run_options(p: argparse.ArgumentParser, out_default: str) -> None:
         " --folds folds) or auto (default: time where its test part holds >= 1000 scorable samples, else cv)",
     )
     p.add_argument("--folds", type=int, default=None, help="folds K of --split cv (default 5)")
+    p.add_argument(
+        "--fit-objective", choices=["likelihood", "forecast"], default=None,
+        help="what the filters' parameters are chosen by: likelihood (default: one-step innovations)"
+        " or forecast (the m-step forecast error, refitted at every lookahead m)",
+    )
     p.add_argument(
         "--export", type=Path, metavar="DIR",
         help="also write every fitted model of the final fit to DIR (with DIR/manifest.json), for `predict`",

@@ -99,6 +99,7 @@ CODES = (
     "mapping_few_test_pairs",  # fewer than MIN_MAPPING_TEST_PAIRS held-out glove/Allegro pairs
     "mapping_not_better_than_mean",  # a learned mapping's held-out MSE not below MeanPose's
     "mapping_few_training_sessions",  # mapping split by sessions, fewer than MIN_MAPPING_TRAIN_SESSIONS to train
+    "fit_at_bound",  # a filter parameter fitted onto an edge of its search
 )
 
 _Warning = dict[str, str]
@@ -118,7 +119,8 @@ def diagnose(doc: Mapping[str, Any]) -> list[dict[str, str]]:
         under rolling origin ``per_fold``: the same for each fold's training);
         ``folds`` (``k``, ``per_fold[i]``: ``fold``, ``n[str(m)]``, ``mse[str(m)][key]``).
         ``mapping`` (``n``, ``rmse``, ``skill``, ``baseline``, ``learned``, ``split``,
-        ``split_sessions``). Any of them may be missing.
+        ``split_sessions``); ``filter_fits["Model/stream"][str(m)]["at_bound"]`` (the filter
+        parameters fitted onto an edge of their search). Any of them may be missing.
 
     Returns
     -------
@@ -141,6 +143,7 @@ def diagnose(doc: Mapping[str, Any]) -> list[dict[str, str]]:
     out += _mapping_few_test_pairs(doc)
     out += _mapping_not_better_than_mean(doc)
     out += _mapping_few_training_sessions(doc)
+    out += _fit_at_bound(doc)
     return out
 
 
@@ -407,6 +410,31 @@ def _stream_mostly_missing(doc: Mapping[str, Any]) -> list[_Warning]:
                     f"The {k} stream is missing in {frac:.0%} of the test frames (more than"
                     f" {MAX_MISSING_FRACTION:.0%}), so models on it mostly predict without a fresh"
                     " observation.",
+                )
+            )
+    return out
+
+
+def _fit_at_bound(doc: Mapping[str, Any]) -> list[_Warning]:
+    out = []
+    for key, by_m in sorted(_map(doc.get("filter_fits")).items()):
+        hits: dict[str, list[int]] = {}
+        for mk, fit in _map(by_m).items():
+            m = _m(mk)
+            bound = _map(fit).get("at_bound") if isinstance(fit, Mapping) else None
+            if m is None or not isinstance(bound, list):
+                continue
+            for name in bound:
+                hits.setdefault(str(name), []).append(m)
+        if hits:
+            parts = [f"{name} at m = {', '.join(str(m) for m in sorted(ms))}" for name, ms in sorted(hits.items())]
+            out.append(
+                _w(
+                    "fit_at_bound",
+                    str(key),
+                    f"The fit of {key} ended on the edge of its search range for {'; '.join(parts)}:"
+                    " the value in use is that edge, not an estimate, and the optimum may lie beyond it"
+                    " (a degenerate training series, or a model that does not suit the data).",
                 )
             )
     return out

@@ -375,6 +375,23 @@ def _training_rows(results: Results) -> list[dict[str, str]]:
     return out
 
 
+def _objective_line(results: Results) -> str:
+    """What the filters' parameters were chosen by, from each filter's own fit record."""
+    used: dict[str, set[str]] = {}
+    for key, by_m in (results.sections.get("filter_fits") or {}).items():
+        for fit in by_m.values():
+            used.setdefault(str(fit.get("objective", "?")), set()).add(key.split("/")[0])
+    if not used:
+        return str(results.config.get("fit_objective", "likelihood"))
+    words = {
+        "likelihood": "the likelihood of the one-step innovations (one fit for every m)",
+        "forecast": "the m-step forecast error (a fit per m)",
+    }
+    if len(used) == 1:
+        return words.get(next(iter(used)), next(iter(used)))
+    return "; ".join(f"{words.get(o, o)}: {', '.join(sorted(names))}" for o, names in sorted(used.items()))
+
+
 def _split_line(ds: dict[str, Any]) -> str:
     if ds["split"] == "cv":
         text = f"cv (rolling origin, {ds.get('folds')} folds), gap {ds['gap']} frames; test frames over all folds {ds['frames']['test']}"
@@ -656,6 +673,7 @@ def _context(results: Results, figs: dict[str, bytes]) -> dict[str, Any]:
         ("scoring window W", f"{results.window} frames (every model scored on the same samples)"),
         ("preset / seed", f"{results.config['preset']} / {results.config['seed']}"),
         ("lookaheads", ", ".join(str(m) for m in results.config["lookaheads_run"])),
+        ("filters fitted by", _objective_line(results)),
         ("streams", ", ".join(results.streams["used"])),
         ("ψ range (train)", f"{math.degrees(ds['psi_train_range']):.1f}° (the min-max scale of the normalised scores)"),
         (

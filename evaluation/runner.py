@@ -23,8 +23,8 @@ import re
 import sys
 import time
 import warnings
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -96,6 +96,12 @@ class RunConfig:
         The m at which the networks are trained (one training per network and m). Default:
         every m under ``paper``; m = 1 and the delay analysis' m otherwise, which keeps the
         ``standard`` run within its 5-minute budget on 2 cores (filters run at every m).
+    fit_objective : str
+        What the filters choose their parameters by (``estimators.FitObjective``):
+        ``likelihood`` (default), the one-step innovations' likelihood, fitted once for every m;
+        or ``forecast``, the m-step forecast error on the validation and training series,
+        refitted at each lookahead m (the likelihood stage is reused). The report says which
+        each filter used (``filter_fits``).
     """
 
     preset: str = "standard"
@@ -111,6 +117,7 @@ class RunConfig:
     timing_steps: int = 2000
     device: str = "cpu"
     learned_lookaheads: tuple[int, ...] | None = None
+    fit_objective: str = "likelihood"
 
     def __post_init__(self) -> None:
         if self.preset not in _PRESETS:
@@ -133,6 +140,8 @@ class RunConfig:
             raise ValueError(f"delay_ms must be positive, got {self.delay_ms}")
         if self.device not in ("cpu", "cuda"):
             raise ValueError(f"device must be 'cpu' or 'cuda', got {self.device!r}")
+        if self.fit_objective not in ("likelihood", "forecast"):
+            raise ValueError(f"fit_objective must be 'likelihood' or 'forecast', got {self.fit_objective!r}")
         object.__setattr__(self, "models", tuple(self.models))
         if self.learned_lookaheads is not None:
             object.__setattr__(self, "learned_lookaheads", tuple(sorted({int(m) for m in self.learned_lookaheads})))
@@ -309,6 +318,37 @@ def _params(predictor: Any) -> int:
     if n is not None:
         return int(n)
     return 0
+
+
+@contextlib.contextmanager
+def _quiet_bounds() -> Iterator[None]:
+    """A filter's ``FitBoundWarning`` is not printed: ``filter_fits`` records it and the report
+    warns (``fit_at_bound``)."""
+    from estimators import FitBoundWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FitBoundWarning)
+        yield
+
+
+def _with_objective(pred: Any, objective: str) -> Any:
+    """``pred`` with the run's fit objective where its config has one (the filters)."""
+    cfg = getattr(pred, "config", None)
+    if cfg is not None and is_dataclass(cfg) and hasattr(cfg, "fit_objective"):
+        pred.config = replace(cfg, fit_objective=objective)
+    return pred
+
+
+def _fits_per_lookahead(pred: Any) -> bool:
+    """Whether ``pred``'s parameters depend on its lookahead (a filter fitted by forecast error)."""
+    cfg = getattr(pred, "config", None)
+    return getattr(getattr(cfg, "fit_objective", None), "value", None) == "forecast"
+
+
+def _fit_summary(info: dict[str, Any]) -> dict[str, Any]:
+    """The part of a filter's ``fit_info`` that the results keep: objective, data, bounds."""
+    keep = ("objective", "forecast_data", "forecast_mse", "at_bound", "self_referenced")
+    return {k: info[k] for k in keep if k in info}
 
 
 def _delays(config: RunConfig, test: Sequence[Session]) -> tuple[list[float], str]:
@@ -490,6 +530,7 @@ def _run(
     fit_times: dict[tuple[int, str], list[float]] = {}
     training: dict[str, dict[str, Any]] = {}
     ensembles: dict[str, dict[str, Any]] = {}  # m -> ensemble key -> its fitted weights (last fold)
+    filter_fits: dict[str, dict[str, Any]] = {}  # key -> m -> how the filter was fitted (last fold)
     k = 0
     for f, (split, streams) in enumerate(zip(splits, fold_streams)):
         context["fitted"] = {}
@@ -515,10 +556,14 @@ def _run(
                         first, fit_s = fitted_once[spec.key]
                         pred = copy.deepcopy(first)
                         pred.lookahead = m
+                        if _fits_per_lookahead(pred):  # the forecast objective: refit at this m
+                            with _quiet_bounds():  # (the likelihood stage is reused from the copy)
+                                pred.fit(train, val)
+                            fit_s = time.perf_counter() - t0
                     else:
-                        pred = spec.build(m, context)
+                        pred = _with_objective(spec.build(m, context), config.fit_objective)
                         stage_name = f"fold{split.fold}-{spec.key}-m{m}" if cv else f"{spec.key}-m{m}"
-                        with _stage(ckdir, stage_name, resume):
+                        with _stage(ckdir, stage_name, resume), _quiet_bounds():
                             pred.fit(train, val)
                 except ValueError as exc:
                     from models.resume import ResumeError
@@ -530,6 +575,9 @@ def _run(
                 except Exception as exc:  # a model that cannot be fitted is reported, not fatal
                     failed[(m, spec.key)] = f"fit failed at m={m}{where_fold}: {exc}"
                     continue
+                info_fit = getattr(pred, "fit_info", None)
+                if isinstance(info_fit, dict) and f == len(splits) - 1:
+                    filter_fits.setdefault(spec.key, {})[str(m)] = _fit_summary(info_fit)
                 if spec.key not in fitted_once:
                     fit_s = time.perf_counter() - t0
                     if spec.fit_once:
@@ -553,8 +601,10 @@ def _run(
                         entry.update(doc)
                         if cv:
                             entry.setdefault("per_fold", []).append({"fold": split.fold, **_fold_summary(doc)})
-                if f == len(splits) - 1 and getattr(pred, "coef_", None) is not None and callable(
-                    getattr(pred, "weights", None)
+                if (
+                    f == len(splits) - 1
+                    and getattr(pred, "coef_", None) is not None
+                    and callable(getattr(pred, "weights", None))
                 ):  # a stacking ensemble: the weights it fitted, for the report to show
                     ensembles.setdefault(str(m), {})[spec.key] = {"weights": pred.weights(), "n_fit": int(pred.n_fit_)}
     fitted_final = dict(context["fitted"])
@@ -627,6 +677,7 @@ def _run(
         "learned_lookaheads": sorted(learned_m & set(lookaheads)),
         "ensembles": ensembles or None,
         "training": training or None,
+        "filter_fits": filter_fits or None,
         "folds": {"k": len(splits), "requested": config.folds, "per_fold": fold_table} if cv else None,
     }
     test_parts = [s for st in fold_streams for s in st.test]
@@ -1118,9 +1169,8 @@ def _mapping_split(pairs: list[Session], config: RunConfig, mapping_only: bool) 
         )
         return split, "session", why
     split = split_sessions(pairs, "time", window=1, lookahead=0, seed=config.seed)
-    why = (
-        "frames: each mapping session cut in time, 0.8 / 0.1 / 0.1 of its frames (gap 1)"
-        + (f" — {len(pairs)} session(s), fewer than the 3 a split by sessions needs" if mapping_only else "")
+    why = "frames: each mapping session cut in time, 0.8 / 0.1 / 0.1 of its frames (gap 1)" + (
+        f" — {len(pairs)} session(s), fewer than the 3 a split by sessions needs" if mapping_only else ""
     )
     return split, "frames", why
 
