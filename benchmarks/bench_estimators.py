@@ -43,6 +43,7 @@ from estimators import (
     IMMConfig,
     IMMFusion,
     IMMPredictor,
+    KalmanConfig,
     KalmanFusion,
     KalmanPredictor,
     MotionModel,
@@ -80,6 +81,19 @@ def _filters() -> list[Entry]:
         ("IMMDamped", lambda m, b: IMMPredictor(lookahead=m, backend=b, config=IMMConfig.damped()), 1),
         ("KalmanFusionDamped", lambda m, b: KalmanFusion(MotionModel.DAMPED, lookahead=m, backend=b), 2),
         ("IMMFusionDamped", lambda m, b: IMMFusion(lookahead=m, backend=b, config=IMMConfig.damped()), 2),
+        # the robust (Huber) update, c = 3
+        (
+            "KalmanDampedRobust",
+            lambda m, b: KalmanPredictor(MotionModel.DAMPED, lookahead=m, backend=b, config=KalmanConfig(robust=3.0)),
+            1,
+        ),
+        ("IMMRobust", lambda m, b: IMMPredictor(lookahead=m, backend=b, config=IMMConfig(robust=3.0)), 1),
+        (
+            "IMMDampedRobust",
+            lambda m, b: IMMPredictor(lookahead=m, backend=b, config=IMMConfig.damped(robust=3.0)),
+            1,
+        ),
+        ("IMMFusionRobust", lambda m, b: IMMFusion(lookahead=m, backend=b, config=IMMConfig(robust=3.0)), 2),
     ]
     for name, make, k in specs:
         out.append(Entry(name, "filterpy", lambda m, make=make: make(m, Backend.FILTERPY), k))

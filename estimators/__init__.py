@@ -7,7 +7,7 @@
 """
 
 from estimators._common import FilterTrace
-from estimators._fitting import FitBoundWarning
+from estimators._fitting import FitBoundWarning, FitWarning
 from estimators._models import Backend, FitObjective, MotionModel
 from estimators.fusion import IMMFusion, KalmanFusion
 from estimators.imm import DAMPED_MODES, IMMConfig, IMMPredictor
@@ -36,6 +36,7 @@ __all__ = [
     "FilterTrace",
     "FitBoundWarning",
     "FitObjective",
+    "FitWarning",
     "IMMConfig",
     "IMMFusion",
     "IMMPredictor",

@@ -44,6 +44,7 @@ from estimators.interface import Series
 
 __all__ = [
     "FitBoundWarning",
+    "FitWarning",
     "LogSearch",
     "fit_chunks",
     "forecast_blocks",
@@ -80,15 +81,24 @@ FORECAST_EVALS = 60
 FORECAST_BLOCK = 200
 FORECAST_BURN_IN = 20
 MIN_FORECAST_SCORED = 20
-#: Frames the forecast objective runs the filter over (in blocks), at most.
-FORECAST_FRAMES = 2000
+#: Frames the forecast objective runs the filter over (in blocks), at most: half to search,
+#: half to check (``kalman.forecast_search``). Fewer let a few events (a long dropout, a burst
+#: of outliers) decide the parameters: on the stress world with 2000 frames the fitted IMMs
+#: ranged from skill −0.46 to +0.39 over m = 1, 3, 6; with 8000 from +0.24 to +0.42 (every
+#: IMM at or above its likelihood fit). One evaluation costs ~0.1 s for an IMM (8000 steps of
+#: ~15 µs), so an IMM's forecast stage takes ~6 s per lookahead.
+FORECAST_FRAMES = 8000
 #: The range the forecast objective searches the robust update's threshold c in: from 1
 #: (every innovation beyond one standard deviation discounted) to 30 (a Gaussian update for all
 #: but gross errors); it starts at the configured c.
 ROBUST_RANGE = (1.0, 30.0)
 
 
-class FitBoundWarning(UserWarning):
+class FitWarning(UserWarning):
+    """Something ``fit`` could not do as asked (it says what it did instead)."""
+
+
+class FitBoundWarning(FitWarning):
     """A fitted parameter ended on an edge of its search: the number is the edge, not an estimate."""
 
 
@@ -312,7 +322,8 @@ def forecast_blocks(series: Sequence[Series], max_frames: int) -> list[tuple[NDA
     most ``max_frames`` frames in all.
 
     Blocks of ``FORECAST_BLOCK`` frames start at evenly spaced positions over all the frames of
-    all the series (a series shorter than a block is one block), so that a session's start,
+    all the series (a series shorter than a block is one block; never more blocks than the
+    frames fill, so short data are used once, not overlapped), so that a session's start,
     usually a hold, weighs no more than its moves; ``forecast_mse`` leaves out each block's
     first ``FORECAST_BURN_IN`` frames, in which the filter settles from its prior. The target is
     the reference ψ where the series has one; otherwise the mean of the finite streams at each
@@ -320,7 +331,7 @@ def forecast_blocks(series: Sequence[Series], max_frames: int) -> list[tuple[NDA
     """
     lengths = np.array([len(s) for s in series])
     total = int(lengths.sum())
-    n_blocks = max(1, max_frames // FORECAST_BLOCK)
+    n_blocks = max(1, min(max_frames // FORECAST_BLOCK, math.ceil(total / FORECAST_BLOCK)))  # no overlap
     offsets = np.concatenate([[0], np.cumsum(lengths)])
     out = []
     seen: set[tuple[int, int]] = set()

@@ -62,6 +62,7 @@ from estimators._fast import LIKELIHOOD_FLOOR, FastIMM, pack_f, pack_q, pack_sta
 from estimators._fitting import (
     FORECAST_FRAMES,
     ROBUST_RANGE,
+    FitWarning,
     data_fingerprint,
     fit_chunks,
     has_observations,
@@ -89,10 +90,12 @@ from estimators._models import (
 )
 from estimators.interface import BasePredictor, Series
 from estimators.kalman import (
+    ForecastFit,
     SequentialKalmanFilter,
     choose_forecast_data,
     fit_kalman_noise,
     forecast_search,
+    forecast_summary,
     stream_r,
     tau_bounds,
 )
@@ -647,12 +650,14 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
                 warnings.warn(
                     f"{self.name}: too few frames with a target {self._m} frames on for the forecast"
                     " objective; keeping the likelihood's parameters",
+                    FitWarning,
                     stacklevel=3,
                 )
             else:
-                q, p_stay, tau, c, mse, at_f = self._fit_forecast(blocks, dt, r, q, p_stay, tau)
-                at_bound = [a for a in at_bound if a.startswith("r[")] + list(at_f)
-                info.update(objective=FitObjective.FORECAST.value, forecast_mse=mse)
+                q, p_stay, tau, c, found = self._fit_forecast(blocks, dt, r, q, p_stay, tau)
+                info.update(forecast_summary(found))
+                if found.accepted:
+                    at_bound = [a for a in at_bound if a.startswith("r[")] + list(found.at_bound)
         info["at_bound"] = at_bound
         M = self._M if cfg.transition is not None else stay_matrix(n, p_stay)
         self._set_fitted(dt_=dt, r_=r, q_=q, transition_matrix_=M, nll_=nll_, tau_=tau, robust_=c)
@@ -755,8 +760,9 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
         q: list[float],
         p_stay: float,
         tau: float | None,
-    ) -> tuple[list[float], float, float | None, float | None, float, tuple[str, ...]]:
-        """Step 4 of ``_fit``: q, p_stay, τ, c, the forecast MSE and the parameters on an edge."""
+    ) -> tuple[list[float], float, float | None, float | None, ForecastFit]:
+        """Step 4 of ``_fit``: q, p_stay, τ, c (the likelihood's where the search's optimum is
+        not kept) and the search (``kalman.forecast_search``)."""
         cfg = self.config
         n = len(self.modes)
         m = self._m
@@ -789,9 +795,11 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
             assert isinstance(e, FastIMM)
             return e
 
-        theta, mse, at = forecast_search(make, blocks, m, params, cfg.search_decades * _LN10)
-        qq, ps, t, c = unpack(theta)
-        return qq, ps, t, c, mse, at
+        found = forecast_search(make, blocks, m, params, cfg.search_decades * _LN10)
+        if not found.accepted:  # the likelihood's parameters, exactly
+            return q, p_stay, tau, cfg.robust, found
+        qq, ps, t, c = unpack(found.theta)
+        return qq, ps, t, c, found
 
     def _set_fitted(
         self,

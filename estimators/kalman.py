@@ -80,6 +80,7 @@ from estimators._fitting import (
     FORECAST_EVALS,
     FORECAST_FRAMES,
     ROBUST_RANGE,
+    FitWarning,
     count_forecast_pairs,
     data_fingerprint,
     fit_chunks,
@@ -529,30 +530,61 @@ def fit_kalman_noise(
     return NoiseFit(q, r, nll(theta) / n_obs, tau, tuple(n for n, b in zip(names, at) if b))
 
 
+class ForecastFit(NamedTuple):
+    """What ``forecast_search`` found (see there)."""
+
+    theta: NDArray[np.float64]
+    accepted: bool
+    check_start: float
+    check_best: float
+    at_bound: tuple[str, ...]
+
+
 def forecast_search(
     make: Callable[[NDArray[np.float64]], Any],
     blocks: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
     m: int,
     params: Sequence[tuple[str, float, float | None, float | None]],
     half_q: float,
-) -> tuple[NDArray[np.float64], float, tuple[str, ...]]:
-    """Minimise the m-step forecast MSE on ``blocks`` over log-parameters θ (``minimize_log``,
-    ``FORECAST_EVALS`` evaluations), where ``make(θ)`` builds the fast engine.
+) -> ForecastFit:
+    """Minimise the m-step forecast MSE over log-parameters θ (``minimize_log``,
+    ``FORECAST_EVALS`` evaluations) on half the blocks, and keep the optimum only if it also
+    forecasts the other half better than the start (the likelihood's parameters).
 
-    ``params`` holds (name, start, low, high) of each log-parameter: a parameter with edges is
-    searched between them, one without (None, None) over start ± ``half_q``. Returns the
-    optimum, its MSE and the names of the parameters on an edge.
+    ``make(θ)`` builds the fast engine. ``params`` holds (name, start, low, high) of each
+    log-parameter: a parameter with edges is searched between them, one without (None, None)
+    over start ± ``half_q``. The search runs on the even-numbered blocks and is checked on the
+    odd-numbered ones (with a single block, on it alone): a handful of parameters chosen on a
+    few thousand frames can fit the noise of those frames, which the held-out half shows.
+
+    Returns
+    -------
+    ForecastFit
+        ``theta`` (the optimum if ``accepted``, else the start), the held-out MSE of the start
+        and of the optimum (rad²), and the parameters of an accepted optimum on an edge.
     """
+    search = list(blocks[0::2])
+    check = list(blocks[1::2]) or search
 
-    def mse(theta: NDArray[np.float64]) -> float:
-        return forecast_mse(make(theta).forecasts, blocks, m)
+    def mse(theta: NDArray[np.float64], on: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]]) -> float:
+        return forecast_mse(make(theta).forecasts, on, m)
 
-    start = [p[1] for p in params]
+    start = np.array([p[1] for p in params], dtype=np.float64)
     half = [half_q if p[2] is None else max(p[1] - p[2], p[3] - p[1]) for p in params]  # type: ignore[operator]
     found = minimize_log(
-        mse, start, half, 0.05, FORECAST_EVALS, lower=[p[2] for p in params], upper=[p[3] for p in params]
+        lambda th: mse(th, search),
+        start,
+        half,
+        0.05,
+        FORECAST_EVALS,
+        lower=[p[2] for p in params],
+        upper=[p[3] for p in params],
     )
-    return found.theta, float(mse(found.theta)), tuple(p[0] for p, b in zip(params, found.at_bound) if b)
+    before, after = mse(start, check), mse(found.theta, check)
+    if after < before:
+        at = tuple(p[0] for p, b in zip(params, found.at_bound) if b)
+        return ForecastFit(found.theta, True, before, after, at)
+    return ForecastFit(start, False, before, after, ())
 
 
 def choose_forecast_data(
@@ -575,6 +607,16 @@ def choose_forecast_data(
     if count_forecast_pairs(blocks, m) >= MIN_FORECAST_PAIRS:
         return blocks, "validation+training" if val else "training"
     return [], "none"
+
+
+def forecast_summary(found: ForecastFit) -> dict[str, Any]:
+    """The forecast stage's entries of ``fit_info``."""
+    return {
+        "objective": FitObjective.FORECAST.value,
+        "forecast_accepted": found.accepted,
+        "forecast_mse": found.check_best if found.accepted else found.check_start,
+        "forecast_mse_likelihood": found.check_start,
+    }
 
 
 #: The forecast objective needs at least this many frames with a finite target m frames on.
@@ -791,12 +833,14 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
                 warnings.warn(
                     f"{self.name}: too few frames with a target {self._m} frames on for the forecast"
                     " objective; keeping the likelihood's parameters",
+                    FitWarning,
                     stacklevel=3,
                 )
             else:
-                q, tau, c, mse, at_f = self._fit_forecast(blocks, dt, ml.r, q, tau)
-                at_bound = [n for n in at_bound if n.startswith("r[")] + list(at_f)
-                info.update(objective=FitObjective.FORECAST.value, forecast_mse=mse)
+                q, tau, c, found = self._fit_forecast(blocks, dt, ml.r, q, tau)
+                info.update(forecast_summary(found))
+                if found.accepted:
+                    at_bound = [n for n in at_bound if n.startswith("r[")] + list(found.at_bound)
         info["at_bound"] = at_bound
         self._set_fitted(dt_=dt, q_=q, r_=ml.r, nll_=ml.nll, tau_=tau, robust_=c)
         self._fit_info = info
@@ -809,9 +853,9 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
         r: list[float],
         q: float,
         tau: float | None,
-    ) -> tuple[float, float | None, float | None, float, tuple[str, ...]]:
+    ) -> tuple[float, float | None, float | None, ForecastFit]:
         """The forecast stage of ``_fit``: log q (log τ, log c) by the m-step forecast MSE, R
-        kept; q, τ, c, the MSE and the parameters on an edge."""
+        kept; q, τ, c (the likelihood's where the search's optimum is not kept) and the search."""
         cfg = self.config
         m = self._m
         params: list[tuple[str, float, float | None, float | None]] = [("q", math.log(q), None, None)]
@@ -836,9 +880,11 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
             assert isinstance(e, FastKalman)
             return e
 
-        theta, mse, at = forecast_search(make, blocks, m, params, cfg.search_decades * _LN10)
-        qq, t, c = unpack(theta)
-        return qq, t, c, mse, at
+        found = forecast_search(make, blocks, m, params, cfg.search_decades * _LN10)
+        if not found.accepted:  # the likelihood's parameters, exactly
+            return q, tau, cfg.robust, found
+        qq, t, c = unpack(found.theta)
+        return qq, t, c, found
 
     @property
     def fit_info(self) -> dict[str, Any] | None:

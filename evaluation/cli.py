@@ -475,6 +475,8 @@ def _run_config(args: argparse.Namespace, file=None):
         kw["folds"] = args.folds
     if getattr(args, "fit_objective", None) is not None:
         kw["fit_objective"] = args.fit_objective
+    elif getattr(args, "objective_default", None) is not None:  # the command's own default
+        kw.setdefault("fit_objective", args.objective_default)
     if kw.get("preset") == "quick":  # smaller statistics for the first look, unless the file sets them
         kw.setdefault("bootstrap_reps", 200)
         kw.setdefault("timing_steps", 500)
@@ -729,8 +731,9 @@ def _add_run_options(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--folds", type=int, default=None, help="folds K of --split cv (default 5)")
     p.add_argument(
         "--fit-objective", choices=["likelihood", "forecast"], default=None,
-        help="what the filters' parameters are chosen by: likelihood (default: one-step innovations)"
-        " or forecast (the m-step forecast error, refitted at every lookahead m)",
+        help="what the filters' parameters are chosen by: forecast (the m-step forecast error, a fit per"
+        " lookahead; evaluate's default) or likelihood (the one-step innovations, one fit; run's default,"
+        " which keeps the demo within its budget)",
     )
     p.add_argument(
         "--export", type=Path, metavar="DIR",
@@ -1013,14 +1016,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--test", type=Path, help="a second dataset: all of it is test data, the first is train/val"
     )
     _add_run_options(evl, "report")
-    evl.set_defaults(func=_cmd_evaluate)
+    evl.set_defaults(func=_cmd_evaluate, objective_default="forecast")
 
     run = sub.add_parser(
         "run",
         help="the main job: simulate the default dataset, evaluate every model, write the report",
     )
     _add_run_options(run, "report")
-    run.set_defaults(func=_cmd_run)
+    run.set_defaults(func=_cmd_run, objective_default="likelihood")
 
     pr = sub.add_parser(
         "predict",

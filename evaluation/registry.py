@@ -71,16 +71,26 @@ STREAM_INPUTS = {
 }
 
 
-def _classical(name: str, stream: str, make: Callable[[int], Predictor]) -> ModelSpec:
+def _classical(name: str, stream: str, make: Callable[[int, str], Predictor]) -> ModelSpec:
+    """A filter's spec; ``make(m, objective)`` builds it with the run's ``fit_objective``
+    (``context["fit_objective"]``, ``"likelihood"`` where the context has none)."""
     inputs = STREAM_INPUTS.get(stream, (stream,))  # a declared single stream reads its own column
-    return ModelSpec(name, stream, inputs, Family.CLASSICAL, 1, lambda m, ctx: make(m), fit_once=True)
+    return ModelSpec(
+        name,
+        stream,
+        inputs,
+        Family.CLASSICAL,
+        1,
+        lambda m, ctx: make(m, ctx.get("fit_objective", "likelihood")),
+        fit_once=True,
+    )
 
 
 def default_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, str]]:
     """Every model of a default run, and those that could not be built with the reason.
 
     ``context`` carries run settings a builder may need (``preset``, ``seed``, ``device``,
-    ``fps``, ``windows``).
+    ``fps``, ``windows``, ``fit_objective``).
     """
     specs: list[ModelSpec] = []
     missing: dict[str, str] = {}
@@ -89,6 +99,7 @@ def default_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, s
             IMMConfig,
             IMMFusion,
             IMMPredictor,
+            KalmanConfig,
             KalmanFusion,
             KalmanPredictor,
             MotionModel,
@@ -99,19 +110,28 @@ def default_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, s
     else:
         from evaluation.streams import STREAM_SOURCES
 
+        def kc(objective: str) -> KalmanConfig:
+            return KalmanConfig(fit_objective=objective)
+
+        def ic(objective: str) -> IMMConfig:
+            return IMMConfig(fit_objective=objective)
+
+        def idc(objective: str) -> IMMConfig:
+            return IMMConfig.damped(fit_objective=objective)
+
         for stream in STREAM_SOURCES:  # every declared single stream
             specs += [
-                _classical("Persistence", stream, lambda m: Persistence(lookahead=m)),
-                _classical("KalmanCV", stream, lambda m: KalmanPredictor(MotionModel.CV, lookahead=m)),
-                _classical("KalmanCA", stream, lambda m: KalmanPredictor(MotionModel.CA, lookahead=m)),
-                _classical("IMM", stream, lambda m: IMMPredictor(lookahead=m)),
-                _classical("IMMDamped", stream, lambda m: IMMPredictor(lookahead=m, config=IMMConfig.damped())),
+                _classical("Persistence", stream, lambda m, o: Persistence(lookahead=m)),
+                _classical("KalmanCV", stream, lambda m, o: KalmanPredictor(MotionModel.CV, lookahead=m, config=kc(o))),
+                _classical("KalmanCA", stream, lambda m, o: KalmanPredictor(MotionModel.CA, lookahead=m, config=kc(o))),
+                _classical("IMM", stream, lambda m, o: IMMPredictor(lookahead=m, config=ic(o))),
+                _classical("IMMDamped", stream, lambda m, o: IMMPredictor(lookahead=m, config=idc(o))),
             ]
         for stream in ("both", "vis+fk"):
             specs += [
-                _classical("KalmanFusion", stream, lambda m: KalmanFusion(lookahead=m)),
-                _classical("IMMFusion", stream, lambda m: IMMFusion(lookahead=m)),
-                _classical("IMMFusionDamped", stream, lambda m: IMMFusion(lookahead=m, config=IMMConfig.damped())),
+                _classical("KalmanFusion", stream, lambda m, o: KalmanFusion(lookahead=m, config=kc(o))),
+                _classical("IMMFusion", stream, lambda m, o: IMMFusion(lookahead=m, config=ic(o))),
+                _classical("IMMFusionDamped", stream, lambda m, o: IMMFusion(lookahead=m, config=idc(o))),
             ]
     learned, why = _learned_specs(context)
     specs += learned

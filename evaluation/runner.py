@@ -24,7 +24,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, is_dataclass, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -322,21 +322,14 @@ def _params(predictor: Any) -> int:
 
 @contextlib.contextmanager
 def _quiet_bounds() -> Iterator[None]:
-    """A filter's ``FitBoundWarning`` is not printed: ``filter_fits`` records it and the report
-    warns (``fit_at_bound``)."""
-    from estimators import FitBoundWarning
+    """A filter's ``FitWarning`` is not printed: ``filter_fits`` records what it says (a bound
+    hit: ``at_bound``, and the report warns ``fit_at_bound``; no data for the forecast objective:
+    ``forecast_data`` ``"none"``)."""
+    from estimators import FitWarning
 
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FitBoundWarning)
+        warnings.simplefilter("ignore", FitWarning)
         yield
-
-
-def _with_objective(pred: Any, objective: str) -> Any:
-    """``pred`` with the run's fit objective where its config has one (the filters)."""
-    cfg = getattr(pred, "config", None)
-    if cfg is not None and is_dataclass(cfg) and hasattr(cfg, "fit_objective"):
-        pred.config = replace(cfg, fit_objective=objective)
-    return pred
 
 
 def _fits_per_lookahead(pred: Any) -> bool:
@@ -347,7 +340,10 @@ def _fits_per_lookahead(pred: Any) -> bool:
 
 def _fit_summary(info: dict[str, Any]) -> dict[str, Any]:
     """The part of a filter's ``fit_info`` that the results keep: objective, data, bounds."""
-    keep = ("objective", "forecast_data", "forecast_mse", "at_bound", "self_referenced")
+    keep = (
+        "objective", "forecast_data", "forecast_accepted", "forecast_mse", "forecast_mse_likelihood", "at_bound",
+        "self_referenced",
+    )  # fmt: skip
     return {k: info[k] for k in keep if k in info}
 
 
@@ -463,6 +459,7 @@ def _run(
         "fps": fps,
         "fitted": {},
         "kin_factory": _kin_factory(config),
+        "fit_objective": config.fit_objective,
     }
     specs, missing = default_specs(context)
     specs = _selected(specs + list(extra_specs), config.models)
@@ -561,7 +558,7 @@ def _run(
                                 pred.fit(train, val)
                             fit_s = time.perf_counter() - t0
                     else:
-                        pred = _with_objective(spec.build(m, context), config.fit_objective)
+                        pred = spec.build(m, context)
                         stage_name = f"fold{split.fold}-{spec.key}-m{m}" if cv else f"{spec.key}-m{m}"
                         with _stage(ckdir, stage_name, resume), _quiet_bounds():
                             pred.fit(train, val)

@@ -102,6 +102,22 @@ def test_forecast_blocks_cover_every_part_of_the_sessions_not_only_their_starts(
     assert np.all(np.diff(starts) > 200)  # spread over the session, not adjacent
 
 
+def test_forecast_mse_scores_after_each_blocks_settling_frames_and_skips_gaps() -> None:
+    """A forecast of 0 against a target of 1 in the first 20 frames and 0 later: MSE 0; a NaN
+    target is left out; m shifts the target by m frames."""
+    from estimators._fitting import FORECAST_BURN_IN, forecast_mse
+
+    target = np.zeros(200)
+    target[:FORECAST_BURN_IN] = 1.0
+    target[100] = np.nan
+    zeros = lambda zs: np.zeros(len(zs))  # noqa: E731
+    assert forecast_mse(zeros, [(np.zeros((200, 1)), target)], 0) == 0.0
+    target[150] = 2.0  # one scored error of 2 among the 200 - 20 - 1 (NaN) scored frames at m = 0
+    assert forecast_mse(zeros, [(np.zeros((200, 1)), target)], 0) == pytest.approx(4.0 / 179)
+    # at m = 5 the forecast at n meets target[n + 5]: the error at 150 is scored from n = 145
+    assert forecast_mse(zeros, [(np.zeros((200, 1)), target)], 5) == pytest.approx(4.0 / (195 - 20 - 1))
+
+
 def test_without_a_reference_the_forecast_target_is_the_streams_own_later_reading() -> None:
     z = np.array([[1.0, 3.0], [np.nan, 4.0], [np.nan, np.nan]])
     s = Series(np.arange(3) * DT, z, ("vis", "kin"), psi=None, name="x")
@@ -198,3 +214,18 @@ def test_the_runner_fits_by_forecast_at_every_lookahead_when_asked() -> None:
     assert all(f["objective"] == "likelihood" for f in base.sections["filter_fits"]["KalmanCV/vis"].values())
     with pytest.raises(ValueError, match="fit_objective"):
         RunConfig(fit_objective="hindsight")
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["evaluate", "data"], "forecast"),  # a user's recordings: fit for the horizon scored
+        (["run"], "likelihood"),  # the demo within its budget
+        (["evaluate", "data", "--fit-objective", "likelihood"], "likelihood"),
+        (["run", "--fit-objective", "forecast"], "forecast"),
+    ],
+)
+def test_each_command_has_its_fit_objective_and_the_option_wins(argv, expected) -> None:
+    from evaluation.cli import _run_config, build_parser
+
+    assert _run_config(build_parser().parse_args(argv)).fit_objective == expected
