@@ -60,9 +60,7 @@ from scipy.special import expit, logit
 from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead
 from estimators._fast import LIKELIHOOD_FLOOR, FastIMM, pack_f, pack_q, pack_state, unpack_state
 from estimators._fitting import (
-    FORECAST_FRAMES,
     ROBUST_RANGE,
-    FitWarning,
     data_fingerprint,
     fit_chunks,
     has_observations,
@@ -92,8 +90,8 @@ from estimators.interface import BasePredictor, Series
 from estimators.kalman import (
     ForecastFit,
     SequentialKalmanFilter,
-    choose_forecast_data,
     fit_kalman_noise,
+    forecast_data_or_warn,
     forecast_search,
     forecast_summary,
     stream_r,
@@ -644,16 +642,8 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
         at_bound = list(at_ml)
         c = cfg.robust
         if cfg.fit_objective is FitObjective.FORECAST:
-            blocks, where = choose_forecast_data(train, val, self._m, FORECAST_FRAMES)
-            info["forecast_data"] = where
-            if not blocks:
-                warnings.warn(
-                    f"{self.name}: too few frames with a target {self._m} frames on for the forecast"
-                    " objective; keeping the likelihood's parameters",
-                    FitWarning,
-                    stacklevel=3,
-                )
-            else:
+            blocks = forecast_data_or_warn(self.name, train, val, self._m, info)
+            if blocks:
                 q, p_stay, tau, c, found = self._fit_forecast(blocks, dt, r, q, p_stay, tau)
                 info.update(forecast_summary(found))
                 if found.accepted:

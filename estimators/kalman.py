@@ -609,6 +609,23 @@ def choose_forecast_data(
     return [], "none"
 
 
+def forecast_data_or_warn(
+    name: str, train: Sequence[Series], val: Sequence[Series] | None, m: int, info: dict[str, Any]
+) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """``choose_forecast_data``'s blocks, with where they come from in ``info["forecast_data"]``
+    and a ``FitWarning`` where there are none (the likelihood's parameters are kept)."""
+    blocks, where = choose_forecast_data(train, val, m, FORECAST_FRAMES)
+    info["forecast_data"] = where
+    if not blocks:
+        warnings.warn(
+            f"{name}: too few frames with a target {m} frames on for the forecast objective;"
+            " keeping the likelihood's parameters",
+            FitWarning,
+            stacklevel=4,
+        )
+    return blocks
+
+
 def forecast_summary(found: ForecastFit) -> dict[str, Any]:
     """The forecast stage's entries of ``fit_info``."""
     return {
@@ -827,16 +844,8 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
         }
         # 2. the forecast stage: q (and τ) again by the m-step error, R kept
         if cfg.fit_objective is FitObjective.FORECAST:
-            blocks, where = choose_forecast_data(train, val, self._m, FORECAST_FRAMES)
-            info["forecast_data"] = where
-            if not blocks:
-                warnings.warn(
-                    f"{self.name}: too few frames with a target {self._m} frames on for the forecast"
-                    " objective; keeping the likelihood's parameters",
-                    FitWarning,
-                    stacklevel=3,
-                )
-            else:
+            blocks = forecast_data_or_warn(self.name, train, val, self._m, info)
+            if blocks:
                 q, tau, c, found = self._fit_forecast(blocks, dt, ml.r, q, tau)
                 info.update(forecast_summary(found))
                 if found.accepted:
