@@ -212,7 +212,7 @@ def export_predictors(
     ----------
     fitted : mapping
         ``(key, m) → predictor`` with key ``"Model/stream"``, as the runner keeps them
-        (``context["fitted"]``); a plain key ``"Model/stream"`` takes m from the predictor.
+        (those of the final fold); a plain key ``"Model/stream"`` takes m from the predictor.
     out_dir : path-like
         The folder to write (built under a temporary name and renamed into place).
     info : mapping

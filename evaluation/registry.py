@@ -40,11 +40,16 @@ class ModelSpec:
     window : int
         Its input window r (frames; 1 for a filter).
     build : callable (lookahead, context) -> Predictor
-        Makes the unfitted predictor.
+        Makes the unfitted predictor. ``context`` holds the run's settings and, under
+        ``"bases"``, the fitted predictors of ``bases`` (same fold and m).
     fit_once : bool
-        Its fitted parameters do not depend on the lookahead (the filters: R, Q and the IMM's
-        transitions are fitted on one-step innovations), so the runner fits it at the first m
-        and runs a copy with ``lookahead`` set at every other m: the same numbers as a refit.
+        The runner fits it at the first m and starts every other m from a copy with
+        ``lookahead`` set (the filters: fitted by the likelihood of one-step innovations their
+        parameters do not depend on m, so the copy gives the same numbers as a refit; fitted by
+        forecast error, the copy is refitted, reusing its likelihood stage).
+    bases : tuple of str
+        Keys (``Model/stream``) of the models it stacks: fitted first, at the same fold and m,
+        and handed to ``build`` (the explicit edges of the run's task graph, ``FitTask``).
     """
 
     name: str
@@ -54,6 +59,7 @@ class ModelSpec:
     window: int
     build: Callable[[int, dict[str, Any]], Predictor]
     fit_once: bool = False
+    bases: tuple[str, ...] = ()
 
     @property
     def key(self) -> str:
@@ -139,12 +145,25 @@ def default_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, s
     return specs, missing
 
 
+def _stacking_spec(
+    name: str,
+    keys: tuple[tuple[str, str], ...],
+    window: int,
+    stacking: Callable[[tuple[tuple[str, str], ...], str], Callable[[int, dict[str, Any]], Predictor]],
+) -> ModelSpec:
+    """A stacking ensemble on ``both`` of the bases ``keys`` ((Model/stream, stream) each)."""
+    return ModelSpec(
+        name, "both", ("vis", "kin"), Family.LEARNED, window, stacking(keys, name), bases=tuple(k for k, _ in keys)
+    )
+
+
 def _learned_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, str]]:
     """The paper's encoders and stacking ensemble, and a stacking of encoders with filters.
 
-    The ensembles reuse the bases the runner has already fitted at the same lookahead
-    (``context["fitted"]``), so each network is trained once per m; their weights are fitted on
-    the bases' predictions on the validation part, never on the bases' training data.
+    The ensembles reuse the bases the runner has already fitted at the same fold and lookahead
+    (their ``ModelSpec.bases``, handed over as ``context["bases"]``), so each network is trained
+    once per m; their weights are fitted on the bases' predictions on the validation part, never
+    on the bases' training data.
     """
     try:
         from models import EncoderPredictor, Preset, StackingEnsemble, preset_config
@@ -162,14 +181,11 @@ def _learned_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, 
 
         return build
 
-    def base(ctx: dict[str, Any], key: str, m: int) -> Any:
-        return ctx.get("fitted", {}).get((key, m))
-
     def stacking(keys: tuple[tuple[str, str], ...], name: str) -> Callable[[int, dict[str, Any]], Predictor]:
         def build(m: int, ctx: dict[str, Any]) -> Predictor:
             bases = []
             for key, stream in keys:
-                fitted = base(ctx, key, m)
+                fitted = ctx.get("bases", {}).get(key)
                 if fitted is None:
                     raise ValueError(f"{name} needs {key} fitted at m={m} (it was not run)")
                 bases.append((fitted, stream))
@@ -180,24 +196,12 @@ def _learned_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, 
     specs = [
         ModelSpec("Encoder", "vis", ("vis",), Family.LEARNED, windows["vis"], encoder("vis")),
         ModelSpec("Encoder", "kin", ("kin",), Family.LEARNED, windows["kin"], encoder("kin")),
-        ModelSpec(
-            "StackingEnsemble",
-            "both",
-            ("vis", "kin"),
-            Family.LEARNED,
-            windows["kin"],
-            stacking((("Encoder/vis", "vis"), ("Encoder/kin", "kin")), "StackingEnsemble"),
-        ),
-        ModelSpec(
+        _stacking_spec("StackingEnsemble", (("Encoder/vis", "vis"), ("Encoder/kin", "kin")), windows["kin"], stacking),
+        _stacking_spec(
             "StackingMixed",
-            "both",
-            ("vis", "kin"),
-            Family.LEARNED,
+            (("Encoder/vis", "vis"), ("Encoder/kin", "kin"), ("IMM/vis", "vis"), ("IMM/kin", "kin")),
             windows["kin"],
-            stacking(
-                (("Encoder/vis", "vis"), ("Encoder/kin", "kin"), ("IMM/vis", "vis"), ("IMM/kin", "kin")),
-                "StackingMixed",
-            ),
+            stacking,
         ),
     ]
     return specs, {}

@@ -529,8 +529,9 @@ def _run(
     ensembles: dict[str, dict[str, Any]] = {}  # m -> ensemble key -> its fitted weights (last fold)
     filter_fits: dict[str, dict[str, Any]] = {}  # key -> m -> how the filter was fitted (last fold)
     k = 0
+    fitted: dict[tuple[str, int], Any] = {}  # (key, m) -> fitted predictor, of the fold being fitted
     for f, (split, streams) in enumerate(zip(splits, fold_streams)):
-        context["fitted"] = {}
+        fitted = {}
         fitted_once: dict[str, tuple[Any, float]] = {}  # key -> (predictor fitted at the first m, its fit time)
         fold_tag = f"fold {split.fold}/{len(splits)} " if cv else ""
         for m in lookaheads:
@@ -544,67 +545,37 @@ def _run(
                 k += 1
                 doing = f"{spec.key} (fitted once)" if spec.key in fitted_once else f"fitting {spec.key}"
                 log(f"[{k}/{total}] {fold_tag}m={m}: {doing}")
-                train = [s.select(*spec.inputs) for s in streams.train]
-                val = [s.select(*spec.inputs) for s in streams.val]
-                t0 = time.perf_counter()
-                where_fold = f" (fold {split.fold})" if cv else ""
-                try:
-                    if spec.key in fitted_once:  # the same parameters at every m: a copy, not a refit
-                        first, fit_s = fitted_once[spec.key]
-                        pred = copy.deepcopy(first)
-                        pred.lookahead = m
-                        if _fits_per_lookahead(pred):  # the forecast objective: refit at this m
-                            with _quiet_bounds():  # (the likelihood stage is reused from the copy)
-                                pred.fit(train, val)
-                            fit_s = time.perf_counter() - t0
-                    else:
-                        pred = spec.build(m, context)
-                        stage_name = f"fold{split.fold}-{spec.key}-m{m}" if cv else f"{spec.key}-m{m}"
-                        with _stage(ckdir, stage_name, resume), _quiet_bounds():
-                            pred.fit(train, val)
-                except ValueError as exc:
-                    from models.resume import ResumeError
-
-                    if isinstance(exc, ResumeError):  # the user's --resume cannot go on: stop
-                        raise
-                    failed[(m, spec.key)] = f"fit failed at m={m}{where_fold}: {exc}"
+                res = fit_task(
+                    FitTask(spec, m, f, split.fold, cv),
+                    streams,
+                    masks[f][m],
+                    context,
+                    first=fitted_once.get(spec.key),
+                    bases={b: fitted[(b, m)] for b in spec.bases if (b, m) in fitted},
+                    checkpoints=(ckdir, resume),
+                )
+                if res.pred is not None and spec.fit_once and spec.key not in fitted_once:
+                    fitted_once[spec.key] = (res.pred, res.fit_s)
+                if res.pred is not None:
+                    fitted[(spec.key, m)] = res.pred
+                    info_fit = getattr(res.pred, "fit_info", None)
+                    if isinstance(info_fit, dict) and f == len(splits) - 1:
+                        filter_fits.setdefault(spec.key, {})[str(m)] = _fit_summary(info_fit)
+                if res.failure is not None:
+                    failed[(m, spec.key)] = res.failure
                     continue
-                except Exception as exc:  # a model that cannot be fitted is reported, not fatal
-                    failed[(m, spec.key)] = f"fit failed at m={m}{where_fold}: {exc}"
-                    continue
-                info_fit = getattr(pred, "fit_info", None)
-                if isinstance(info_fit, dict) and f == len(splits) - 1:
-                    filter_fits.setdefault(spec.key, {})[str(m)] = _fit_summary(info_fit)
-                if spec.key not in fitted_once:
-                    fit_s = time.perf_counter() - t0
-                    if spec.fit_once:
-                        fitted_once[spec.key] = (pred, fit_s)
-                context["fitted"][(spec.key, m)] = pred
-                out = _predict_fold(pred, spec, streams, masks[f][m], m, f)
-                if isinstance(out, str):
-                    failed[(m, spec.key)] = out + where_fold
-                    continue
+                pred, out = res.pred, res.out
                 outs.setdefault((m, spec.key), []).append(out)
-                fit_times.setdefault((m, spec.key), []).append(fit_s)
+                fit_times.setdefault((m, spec.key), []).append(res.fit_s)
                 last_pred[(m, spec.key)] = pred
-                summary = getattr(pred, "training_summary", None)
-                if callable(summary) and spec.family is Family.LEARNED:
-                    try:
-                        doc = summary()
-                    except Exception:  # a model without a training record has no summary
-                        doc = None
-                    if doc is not None:
-                        entry = training.setdefault(spec.key, {}).setdefault(str(m), {})
-                        entry.update(doc)
-                        if cv:
-                            entry.setdefault("per_fold", []).append({"fold": split.fold, **_fold_summary(doc)})
-                if (
-                    f == len(splits) - 1
-                    and getattr(pred, "coef_", None) is not None
-                    and callable(getattr(pred, "weights", None))
-                ):  # a stacking ensemble: the weights it fitted, for the report to show
-                    ensembles.setdefault(str(m), {})[spec.key] = {"weights": pred.weights(), "n_fit": int(pred.n_fit_)}
-    fitted_final = dict(context["fitted"])
+                if res.training is not None:
+                    entry = training.setdefault(spec.key, {}).setdefault(str(m), {})
+                    entry.update(res.training)
+                    if cv:
+                        entry.setdefault("per_fold", []).append({"fold": split.fold, **_fold_summary(res.training)})
+                if f == len(splits) - 1 and res.weights is not None:  # a stacking ensemble's fitted weights
+                    ensembles.setdefault(str(m), {})[spec.key] = res.weights
+    fitted_final = dict(fitted)
 
     rows: list[dict[str, Any]] = []
     statistics: dict[str, Any] = {}
@@ -723,6 +694,106 @@ def _run(
     results.wall_s = time.perf_counter() - t_start
     results.sections["warnings"] = _warnings(results)
     return results
+
+
+@dataclass(frozen=True)
+class FitTask:
+    """The runner's unit of work: fit one model (``spec``) on one fold's training part at one
+    lookahead m, then score its predictions on that fold's test part.
+
+    A task depends on two kinds of earlier tasks, by explicit edges: a filter fitted once
+    (``ModelSpec.fit_once``) starts at every later m from a copy of its fit at the first m
+    (``first``), and an ensemble stacks the fitted predictors of ``spec.bases`` at the same fold
+    and m (``bases``). Everything else it reads is the fold's streams and sample masks.
+    """
+
+    spec: ModelSpec
+    m: int
+    fold: int  # index of the fold among the run's splits
+    fold_label: int  # its number in the report (split.fold)
+    cv: bool  # the run is rolling origin (the stage names and messages say which fold)
+
+    @property
+    def stage(self) -> str:
+        """The checkpoint stage's name (unique in the run)."""
+        return f"fold{self.fold_label}-{self.spec.key}-m{self.m}" if self.cv else f"{self.spec.key}-m{self.m}"
+
+
+@dataclass
+class FitResult:
+    """What one ``FitTask`` produced: plain values for the runner to pool.
+
+    ``pred`` is the fitted predictor (None if the fit failed); ``out`` its test errors (None on
+    failure); ``failure`` the reason a row is missing (a failed fit, or non-finite predictions);
+    ``training`` a network's training summary; ``weights`` a stacking ensemble's fitted weights.
+    """
+
+    pred: Any | None
+    out: _FoldOut | None
+    fit_s: float
+    failure: str | None = None
+    training: dict[str, Any] | None = None
+    weights: dict[str, Any] | None = None
+
+
+def fit_task(
+    task: FitTask,
+    streams: StreamSet,
+    masks: list,
+    context: Mapping[str, Any],
+    *,
+    first: tuple[Any, float] | None = None,
+    bases: Mapping[str, Any] | None = None,
+    checkpoints: tuple[Path | None, bool] = (None, False),
+) -> FitResult:
+    """Run one task (``FitTask``): fit, predict the fold's test sessions, summarise.
+
+    ``context`` holds the run's settings a builder reads (``evaluation.registry``); ``first``
+    is (the predictor fitted at the first m, its fit time) of a ``fit_once`` spec, ``bases`` the
+    fitted predictors of ``task.spec.bases`` at this fold and m, and ``checkpoints`` (folder,
+    resume) where trainings save their state (the stage is entered here, in whatever process
+    runs the task). A model that cannot be fitted is a ``failure``, not an exception, except a
+    ``ResumeError`` (the user's ``--resume`` cannot go on), which is raised.
+    """
+    spec, m = task.spec, task.m
+    train = [s.select(*spec.inputs) for s in streams.train]
+    val = [s.select(*spec.inputs) for s in streams.val]
+    where_fold = f" (fold {task.fold_label})" if task.cv else ""
+    t0 = time.perf_counter()
+    try:
+        if first is not None:  # the same parameters at every m: a copy, not a refit
+            pred, fit_s = copy.deepcopy(first[0]), first[1]
+            pred.lookahead = m
+            if _fits_per_lookahead(pred):  # the forecast objective: refit at this m
+                with _quiet_bounds():  # (the likelihood stage is reused from the copy)
+                    pred.fit(train, val)
+                fit_s = time.perf_counter() - t0
+        else:
+            pred = spec.build(m, {**context, "bases": dict(bases or {})})
+            ckdir, resume = checkpoints
+            with _stage(ckdir, task.stage, resume), _quiet_bounds():
+                pred.fit(train, val)
+            fit_s = time.perf_counter() - t0
+    except Exception as exc:  # a model that cannot be fitted is reported, not fatal
+        from models.resume import ResumeError
+
+        if isinstance(exc, ResumeError):
+            raise
+        return FitResult(None, None, time.perf_counter() - t0, f"fit failed at m={m}{where_fold}: {exc}")
+    out = _predict_fold(pred, spec, streams, masks, m, task.fold)
+    if isinstance(out, str):
+        return FitResult(pred, None, fit_s, out + where_fold)
+    training = None
+    summary = getattr(pred, "training_summary", None)
+    if callable(summary) and spec.family is Family.LEARNED:
+        try:
+            training = summary()
+        except Exception:  # a model without a training record has no summary
+            training = None
+    weights = None
+    if getattr(pred, "coef_", None) is not None and callable(getattr(pred, "weights", None)):
+        weights = {"weights": pred.weights(), "n_fit": int(pred.n_fit_)}
+    return FitResult(pred, out, fit_s, training=training, weights=weights)
 
 
 @dataclass

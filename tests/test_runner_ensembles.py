@@ -59,13 +59,13 @@ def persistence_by_hand(z: np.ndarray) -> np.ndarray:
 
 
 def _stack(m: int, ctx: dict) -> StackingEnsemble:
-    bases = [(ctx["fitted"][("Persistence/vis", m)], "vis"), (ctx["fitted"][("Trend/vis", m)], "vis")]
+    bases = [(ctx["bases"]["Persistence/vis"], "vis"), (ctx["bases"]["Trend/vis"], "vis")]
     return StackingEnsemble(bases, fit_bases=False, name="Stack")
 
 
 SPECS = [
     ModelSpec("Trend", "vis", ("vis",), Family.CLASSICAL, 2, lambda m, ctx: Trend(m)),
-    ModelSpec("Stack", "vis", ("vis",), Family.LEARNED, 2, _stack),
+    ModelSpec("Stack", "vis", ("vis",), Family.LEARNED, 2, _stack, bases=("Persistence/vis", "Trend/vis")),
 ]
 
 

@@ -49,7 +49,7 @@ import evaluation.runner as runner
 from estimators import BasePredictor
 from estimators.interface import Series
 from evaluation import Dataset, Session, metrics
-from evaluation.registry import STREAM_INPUTS, Family, ModelSpec, default_specs
+from evaluation.registry import STREAM_INPUTS, Family, ModelSpec
 from evaluation.report import write_report
 from evaluation.runner import ROW_FIELDS, RunConfig, run_benchmark
 
@@ -310,23 +310,18 @@ class Run:
 def run(dataset: Dataset, models: tuple[str, ...] = ALL, **kw: Any) -> Run:
     """One benchmark run with this file's models and the ridge kinaesthetic regressor."""
     test_dataset = kw.pop("test_dataset", None)
-    log, kin, contexts = SpyLog(), [], []
-
-    def specs(context):
-        contexts.append(context)  # the runner fills context["fitted"] as it fits
-        return default_specs(context)
+    log, kin = SpyLog(), []
 
     def kin_factory() -> RidgeKin:
         kin.append(RidgeKin())
         return kin[-1]
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(runner, "default_specs", specs)
         mp.setattr(runner, "_kin_factory", lambda config: kin_factory)
         res = run_benchmark(
             dataset, RunConfig(models=models, **{**FAST, **kw}), test_dataset=test_dataset, extra_specs=extra_specs(log)
         )
-    return Run(res, dict(contexts[0]["fitted"]), kin, log)
+    return Run(res, dict(res.fitted), kin, log)  # the final fit's predictors, by (key, m)
 
 
 def scored_sessions(r: Run) -> list[Series]:

@@ -44,7 +44,7 @@ torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
 FPS = 30.0
 CONTEXT = {"preset": "quick", "seed": 0, "device": "cpu", "fps": FPS}
-SPECS = {s.key: s for s in default_specs({**CONTEXT, "fitted": {}})[0]}
+SPECS = {s.key: s for s in default_specs(dict(CONTEXT))[0]}
 #: (key, m): the filters at two lookaheads (the second as the runner makes it: a copy with
 #: ``lookahead`` set), the networks and ensembles at one.
 CASES = [(k, m) for k, s in SPECS.items() for m in ((1, 3) if s.family is Family.CLASSICAL else (1,))]
@@ -76,20 +76,21 @@ TEST = series_set(3, 150, 1, "test")
 
 @pytest.fixture(scope="module")
 def run() -> dict[tuple[str, int], Any]:
-    """Every registry model fitted as the runner fits it: ``context["fitted"][(key, m)]``."""
-    ctx: dict[str, Any] = {**CONTEXT, "fitted": {}}
+    """Every registry model fitted as the runner fits it, by (key, m); an ensemble gets its
+    fitted bases as ``context["bases"]``."""
+    fitted: dict[tuple[str, int], Any] = {}
     for m in (1, 3):
         for spec in SPECS.values():
             if (spec.key, m) not in CASES:
                 continue
             if m != 1 and spec.fit_once:  # the runner's copy of the model fitted at the first m
-                pred = copy.deepcopy(ctx["fitted"][(spec.key, 1)])
+                pred = copy.deepcopy(fitted[(spec.key, 1)])
                 pred.lookahead = m
             else:
-                pred = spec.build(m, ctx)
+                pred = spec.build(m, {**CONTEXT, "bases": {b: fitted[(b, m)] for b in spec.bases}})
                 pred.fit([s.select(*spec.inputs) for s in TRAIN], [s.select(*spec.inputs) for s in VAL])
-            ctx["fitted"][(spec.key, m)] = pred
-    return ctx["fitted"]
+            fitted[(spec.key, m)] = pred
+    return fitted
 
 
 def holds_network(pred: Any) -> bool:
