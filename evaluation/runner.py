@@ -416,13 +416,29 @@ def run_benchmark(
         raise RunInterrupted(where["stage"], where["done"], where["total"], training, ckdir) from None
 
 
+def _task_store(checkpoints: tuple[Path | None, bool], name: str) -> Any:
+    """The ``TrainingStore`` of one task's trainings (None without a checkpoints folder): the
+    same folder ``_stage`` gives the stage of that name."""
+    ckdir, resume = checkpoints
+    if ckdir is None:
+        return None
+    from models.resume import TrainingStore
+
+    return TrainingStore(ckdir / _stage_folder(name), resume)
+
+
+def _stage_folder(name: str) -> str:
+    """A stage's folder name under the checkpoints folder."""
+    return re.sub(r"[^A-Za-z0-9_.=-]+", "_", name)
+
+
 def _stage(ckdir: Path | None, name: str, resume: bool) -> contextlib.AbstractContextManager[Any]:
     """Checkpointing of the trainings in one stage of the run (nothing without a folder)."""
     if ckdir is None:
         return contextlib.nullcontext()
     from models.resume import checkpointing
 
-    return checkpointing(ckdir / re.sub(r"[^A-Za-z0-9_.=-]+", "_", name), resume=resume)
+    return checkpointing(ckdir / _stage_folder(name), resume=resume)
 
 
 def _run(
@@ -770,9 +786,15 @@ def fit_task(
                 fit_s = time.perf_counter() - t0
         else:
             pred = spec.build(m, {**context, "bases": dict(bases or {})})
-            ckdir, resume = checkpoints
-            with _stage(ckdir, task.stage, resume), _quiet_bounds():
+            store = _task_store(checkpoints, task.stage)
+            if store is not None and hasattr(pred, "training_store"):  # a network: told where, explicitly
+                pred.training_store = store
+            from models.resume import active
+
+            with active(store), _quiet_bounds():  # (and any training nested inside the fit)
                 pred.fit(train, val)
+            if store is not None and hasattr(pred, "training_store"):
+                pred.training_store = None
             fit_s = time.perf_counter() - t0
     except Exception as exc:  # a model that cannot be fitted is reported, not fatal
         from models.resume import ResumeError

@@ -22,6 +22,7 @@ from torch import nn
 
 from models.pipeline import MinMaxScaler
 from models.presets import ModelKind, Preset, preset_config
+from models.resume import TrainingStore
 from models.training import TrainConfig, TrainData, TrainResult, train
 
 try:  # Python >= 3.11
@@ -111,6 +112,10 @@ class NetworkModel:
     x_scaler_: MinMaxScaler | None = None
     y_scaler_: MinMaxScaler | None = None
     train_result_: TrainResult | None = None
+    #: Where ``fit``'s training saves its state (``models.resume.TrainingStore``), handed over
+    #: explicitly by a caller such as the evaluation runner; None: the current ``checkpointing``
+    #: block's, if any. Not a parameter: it is not saved with the model.
+    training_store: TrainingStore | None = None
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -152,7 +157,7 @@ class NetworkModel:
         cfg = self.resolved_train_config()
         net = self.new_net(cfg.seed)
         self._prepare_training(net, cfg)
-        result = train(net, data, cfg, label=getattr(self, "name", self.arch))
+        result = train(net, data, cfg, label=getattr(self, "name", self.arch), store=self.training_store)
         self.net_ = net.eval()
         self.x_scaler_, self.y_scaler_ = result.x_scaler, result.y_scaler
         self.train_result_ = result

@@ -18,6 +18,12 @@ state written for another schedule or other data is refused with a ``ValueError`
 
 ``NN`` numbers the trainings inside one ``checkpointing`` block in call order, so a model that
 trains several networks keeps them apart.
+
+The block is a ``TrainingStore`` (the folder, whether to resume, the count) held in a context
+variable. A store can also be handed to a training explicitly — ``train(..., store=...)``, or a
+network predictor's ``training_store`` attribute, which its ``fit`` passes on — so that a
+training run in another process (a worker of a cluster) saves where its caller said, without a
+``with`` block around it there; ``active(store)`` makes an existing store the block's.
 """
 
 from __future__ import annotations
@@ -38,7 +44,15 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-__all__ = ["STATE_FORMAT", "ResumeError", "TrainingInterrupted", "checkpointing", "state_files"]
+__all__ = [
+    "STATE_FORMAT",
+    "ResumeError",
+    "TrainingInterrupted",
+    "TrainingStore",
+    "active",
+    "checkpointing",
+    "state_files",
+]
 
 #: Format tag of a training state's JSON.
 STATE_FORMAT = "teleop-intent-train-state/1"
@@ -85,14 +99,42 @@ class TrainingInterrupted(KeyboardInterrupt):
 
 
 @dataclass
-class _Context:
+class TrainingStore:
+    """Where trainings save their state, and whether they resume from it (module docstring).
+
+    ``count`` numbers the trainings that asked it for a state name, in order (``NN``).
+    """
+
     folder: Path
-    resume: bool
+    resume: bool = False
     count: int = 0
-    written: list[Path] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.folder = Path(self.folder)
+        self.resume = bool(self.resume)
+
+    def next_state(self, label: str) -> tuple[Path, bool]:
+        """The state's name for the next training, and whether to resume it; creates the folder."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", label)[:80] or "net"
+        stem = self.folder / f"{self.count:02d}-{safe}"
+        self.count += 1
+        return stem, self.resume
 
 
-_CONTEXT: contextvars.ContextVar[_Context | None] = contextvars.ContextVar("teleop_intent_checkpointing", default=None)
+_CONTEXT: contextvars.ContextVar[TrainingStore | None] = contextvars.ContextVar(
+    "teleop_intent_checkpointing", default=None
+)
+
+
+@contextlib.contextmanager
+def active(store: TrainingStore | None) -> Iterator[TrainingStore | None]:
+    """Make ``store`` the one of the trainings inside the block (None: no checkpointing)."""
+    token = _CONTEXT.set(store)
+    try:
+        yield store
+    finally:
+        _CONTEXT.reset(token)
 
 
 @contextlib.contextmanager
@@ -107,13 +149,10 @@ def checkpointing(folder: str | Path, *, resume: bool = False) -> Iterator[Path]
         Continue trainings whose state is in ``folder``; without it they start afresh and
         their state files are replaced.
     """
-    ctx = _Context(Path(folder), bool(resume))
-    ctx.folder.mkdir(parents=True, exist_ok=True)
-    token = _CONTEXT.set(ctx)
-    try:
-        yield ctx.folder
-    finally:
-        _CONTEXT.reset(token)
+    store = TrainingStore(Path(folder), bool(resume))
+    store.folder.mkdir(parents=True, exist_ok=True)
+    with active(store):
+        yield store.folder
 
 
 def state_files(stem: Path) -> tuple[Path, Path]:
@@ -121,15 +160,13 @@ def state_files(stem: Path) -> tuple[Path, Path]:
     return stem.with_name(stem.name + ".state.safetensors"), stem.with_name(stem.name + ".state.json")
 
 
-def next_state(label: str) -> tuple[Path | None, bool]:
-    """The state's name for the next training in the current block, and whether to resume."""
-    ctx = _CONTEXT.get()
-    if ctx is None:
+def next_state(label: str, store: TrainingStore | None = None) -> tuple[Path | None, bool]:
+    """The state's name for the next training and whether to resume: from ``store`` where one
+    is given, else from the current ``checkpointing`` block; (None, False) without either."""
+    store = store if store is not None else _CONTEXT.get()
+    if store is None:
         return None, False
-    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", label)[:80] or "net"
-    stem = ctx.folder / f"{ctx.count:02d}-{safe}"
-    ctx.count += 1
-    return stem, ctx.resume
+    return store.next_state(label)
 
 
 def fingerprint(*arrays: np.ndarray | None) -> str:

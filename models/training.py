@@ -56,7 +56,15 @@ from numpy.typing import NDArray
 from torch import nn
 
 from models.pipeline import MinMaxScaler
-from models.resume import ResumeError, TrainingInterrupted, fingerprint, load_state, next_state, save_state
+from models.resume import (
+    ResumeError,
+    TrainingInterrupted,
+    TrainingStore,
+    fingerprint,
+    load_state,
+    next_state,
+    save_state,
+)
 
 __all__ = [
     "Device",
@@ -588,7 +596,12 @@ def _converged(stopped: bool, has_val: bool, wait: int, checks: int) -> bool:
 
 
 def train(
-    model: nn.Module, data: TrainData, cfg: TrainConfig | None = None, *, label: str = "train"
+    model: nn.Module,
+    data: TrainData,
+    cfg: TrainConfig | None = None,
+    *,
+    label: str = "train",
+    store: TrainingStore | None = None,
 ) -> TrainResult:
     """Train ``model`` on ``data`` in place; return what happened.
 
@@ -608,6 +621,9 @@ def train(
         docstring).
     label : str
         Shown at the left of the progress bar.
+    store : TrainingStore, optional
+        Where the training saves (and resumes) its state (``models.resume``); None: the current
+        ``checkpointing`` block's, if any.
 
     Returns
     -------
@@ -658,7 +674,7 @@ def train(
     best_step = 0
     steps = 0
     stopped = False
-    state_stem, resume = next_state(label)
+    state_stem, resume = next_state(label, store)
     skip = ("progress", "eval_batch_size")
     if not step_mode:  # so that epoch-mode states written before step mode existed still resume
         skip += ("max_steps", "min_steps", "eval_every", "lr_schedule", "warmup_steps", "ema_decay")

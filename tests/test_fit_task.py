@@ -91,3 +91,47 @@ def test_a_failed_fit_is_a_result_not_an_exception() -> None:
     res = fit_task(FitTask(spec, 1, 0, split.fold, True), streams, [], {})
     assert res.pred is None and res.out is None
     assert res.failure == f"fit failed at m=1 (fold {split.fold}): no"
+
+
+def test_a_task_tells_its_network_where_to_save_its_training_state(tmp_path) -> None:
+    """No ``checkpointing`` block around it: the task hands the store to the network itself."""
+    from models import EncoderPredictor, Preset, preset_config
+    from models.resume import _CONTEXT, state_files
+
+    cfg = preset_config(Preset.QUICK, "encoder", seed=0, progress=False)
+    spec = ModelSpec(
+        "Encoder",
+        "vis",
+        ("vis",),
+        Family.LEARNED,
+        5,
+        lambda m, ctx: EncoderPredictor(window=5, lookahead=m, train_config=cfg),
+    )
+    ds = make_dataset(seed=8)
+    split, streams = _fold(ds, RunConfig(**FAST), 20, 2)
+    masks = [scored_mask(s.psi, s.select("vis").z, 20, 1) for s in streams.test]
+    assert _CONTEXT.get() is None
+    task = FitTask(spec, 1, 0, split.fold, False)
+    res = fit_task(task, streams, masks, {}, checkpoints=(tmp_path, False))
+    assert res.failure is None
+    (meta,) = (tmp_path / "Encoder_vis-m1").glob("00-*.state.json")  # the task's stage, its first training
+    tensors, _ = state_files(meta.with_name(meta.name.removesuffix(".state.json")))
+    assert tensors.is_file()
+    assert res.pred.training_store is None  # not kept on the fitted model
+    # resumed from that state: the finished training is not run again and gives the same weights
+    again = fit_task(task, streams, masks, {}, checkpoints=(tmp_path, True))
+    np.testing.assert_array_equal(again.out.errors, res.out.errors)
+
+
+def test_a_network_given_a_store_saves_there_without_any_block(tmp_path) -> None:
+    from models import EncoderPredictor, Preset, preset_config
+    from models.resume import _CONTEXT, TrainingStore
+
+    ds = make_dataset(seed=9)
+    split, streams = _fold(ds, RunConfig(**FAST), 20, 2)
+    pred = EncoderPredictor(window=5, lookahead=1, train_config=preset_config(Preset.QUICK, "encoder", progress=False))
+    pred.training_store = TrainingStore(tmp_path / "explicit")
+    assert _CONTEXT.get() is None
+    pred.fit([s.select("vis") for s in streams.train], [s.select("vis") for s in streams.val])
+    assert len(list((tmp_path / "explicit").glob("00-*.state.json"))) == 1
+    assert pred.training_store.count == 1
