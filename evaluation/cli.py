@@ -1,7 +1,9 @@
 """The ``teleop-intent`` command line (also ``python -m evaluation``).
 
-Every user error (a bad file, field or option) ends with exit code 2 and one line on stderr
-that names it; ``--debug`` shows the traceback instead. Subcommands import their modules only
+Every user error (a bad file, field or option, an unreachable ``--scheduler``) ends with exit
+code 2 and one line on stderr that names it; a task that could not be finished on a cluster
+(its workers kept dying) with exit code 1 and a line naming the task; ``--debug`` shows the
+traceback instead. Subcommands import their modules only
 when run, so ``teleop-intent --help`` is fast.
 """
 
@@ -526,10 +528,16 @@ def _benchmark(args: argparse.Namespace, folder: Path, run):
     interrupted run leaves one behind, to be resumed."""
     import shutil
 
+    from evaluation.executor import TaskFailed
     from evaluation.runner import RunInterrupted
 
     try:
         results = run(folder, args.resume)
+    except TaskFailed as exc:  # the trainings that finished are kept, as after Ctrl-C
+        raise TaskFailed(
+            f"{exc}. Not written: the report. The finished trainings are in {folder}: run the same"
+            " command with --resume to continue"
+        ) from None
     except RunInterrupted as exc:
         raise KeyboardInterrupt(
             f"{exc}\n{PROG}: not written: the report ({args.out} is as it was). The trainings finished so"
@@ -541,6 +549,22 @@ def _benchmark(args: argparse.Namespace, folder: Path, run):
             shutil.rmtree(folder, ignore_errors=True)
         raise
     return results
+
+
+def _executor(args: argparse.Namespace):
+    """The executor of ``--workers`` / ``--scheduler`` (serial without either); a context
+    manager that shuts down the cluster it started, also on errors and Ctrl-C."""
+    from evaluation.executor import ClusterUnreachable, make_executor
+
+    workers = getattr(args, "workers", None)
+    if workers is not None and workers < 1:
+        raise CLIError(f"--workers: needs an integer >= 1, got {workers}")
+    try:
+        return make_executor(workers, getattr(args, "scheduler", None))
+    except ClusterUnreachable as exc:
+        raise CLIError(f"--scheduler: {exc}") from None
+    except ImportError as exc:  # pragma: no cover - dask is a dependency
+        raise CLIError(f"--workers/--scheduler need dask[distributed] ({exc})") from None
 
 
 def _check_out(out: Path, force: bool) -> None:
@@ -652,11 +676,15 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         "evaluate", config, dataset=str(args.dataset.resolve()), test=None if test is None else str(args.test.resolve())
     )
 
-    def run(folder: Path, resume: bool):
-        return run_benchmark(ds, config, test_dataset=test, progress=progress, checkpoints=folder, resume=resume)
+    with _executor(args) as ex:  # a cluster that cannot be reached is said before anything is written
+        folder, explicit = _training_folder(args, fp)
 
-    folder, explicit = _training_folder(args, fp)
-    results = _benchmark(args, folder, run)
+        def run(folder: Path, resume: bool):
+            return run_benchmark(
+                ds, config, test_dataset=test, progress=progress, checkpoints=folder, resume=resume, executor=ex
+            )
+
+        results = _benchmark(args, folder, run)
     return _finish(results, args, folder, explicit)
 
 
@@ -680,7 +708,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     progress = not args.quiet and sys.stderr.isatty()
     world = file.world if file is not None and file.world is not None else _world_for(config.preset)
     fp = _fingerprint("run", config, world=json.loads(json.dumps(config_to_dict(world))))
-    folder, explicit = _training_folder(args, fp)  # checked before the minute of simulation
+    ex = _executor(args)  # a cluster that cannot be reached is said before anything is written
+    try:
+        folder, explicit = _training_folder(args, fp)  # checked before the minute of simulation
+    except BaseException:
+        ex.close()
+        raise
 
     def run(folder: Path, resume: bool):
         t0 = time.perf_counter()
@@ -691,13 +724,124 @@ def _cmd_run(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             raise KeyboardInterrupt("interrupted while simulating the dataset; nothing was written") from None
         sim_s = time.perf_counter() - t0
-        results = run_benchmark(ds, config, progress=progress, checkpoints=folder, resume=resume)
+        results = run_benchmark(ds, config, progress=progress, checkpoints=folder, resume=resume, executor=ex)
         results.sections["simulation_s"] = sim_s
         results.wall_s += sim_s
         return results
 
-    results = _benchmark(args, folder, run)
+    with ex:
+        results = _benchmark(args, folder, run)
     return _finish(results, args, folder, explicit)
+
+
+def _seed_list(text: str, option: str) -> tuple[int, ...]:
+    """``0,1,2``, ``0-4`` or both (``0-2,7``): integers >= 0, in order, without repeats."""
+    out: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        lo, dash, hi = part.partition("-")
+        try:
+            vals = range(int(lo), int(hi) + 1) if dash else [int(part)]
+        except ValueError:
+            raise CLIError(f"{option}: {part!r} is not an integer or a range A-B") from None
+        if dash and int(hi) < int(lo):
+            raise CLIError(f"{option}: the range {part!r} is empty")
+        out += [v for v in vals if v not in out]
+    if not out or any(v < 0 for v in out):
+        raise CLIError(f"{option}: needs integers >= 0 (e.g. 0,1,2 or 0-4), got {text!r}")
+    return tuple(out)
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    import shutil
+    from dataclasses import asdict, replace
+
+    from evaluation.sweep import SweepMember, run_sweep
+
+    seeds = _seed_list(args.seeds, "--seeds")
+    presets = tuple(dict.fromkeys(p.strip() for p in args.presets.split(",") if p.strip()))
+    bad = [p for p in presets if p not in ("quick", "standard", "paper")]
+    if not presets or bad:
+        raise CLIError(f"--presets: needs quick, standard and/or paper, got {args.presets!r}")
+    if args.datasets and args.world_seeds:
+        raise CLIError("--world-seeds: only without --datasets (it chooses the simulated worlds)")
+    file = _config_file(args)
+    configs = {}
+    for preset in presets:
+        args.preset, args.seed = preset, None
+        args.objective_default = "forecast" if args.datasets else "likelihood"  # as evaluate / run
+        config = _run_config(args, file)
+        if not args.datasets and preset == "quick" and args.split is None and "split" not in (file.run if file else {}):
+            config = replace(config, split="time")  # as `run --preset quick`: the quick world is cut in time
+        configs[preset] = config
+    plan_datasets: dict[str, str] = {}
+    if args.datasets:
+        paths = [Path(p.strip()) for p in args.datasets.split(",") if p.strip()]
+        for path in paths:
+            label = path.stem or "dataset"
+            while label in plan_datasets:
+                label += "'"
+            plan_datasets[label] = str(path.resolve())
+    else:
+        world_seeds = _seed_list(args.world_seeds or "0", "--world-seeds")
+        for ws in world_seeds:
+            plan_datasets[f"world{ws}"] = f"simulated: the synthetic world of the preset, world seed {ws}"
+    members = [SweepMember(ds, p, s) for ds in plan_datasets for p in presets for s in seeds]
+    plan = {
+        "command": "sweep",
+        "members": [m.label for m in members],
+        "datasets": plan_datasets,
+        "configs": {p: json.loads(json.dumps(asdict(c), default=str)) for p, c in configs.items()},
+    }
+    stamp = args.out / "sweep-plan.json"
+    if args.resume:
+        try:
+            old = json.loads(stamp.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+            raise CLIError(f"--resume: {args.out} holds no sweep to continue (no readable sweep-plan.json)") from None
+        if old != plan:
+            keys = sorted(k for k in set(old) | set(plan) if old.get(k) != plan.get(k))
+            raise CLIError(
+                f"--resume: {args.out} is another sweep (differs in {', '.join(keys)}); use the same options,"
+                " or drop --resume to start afresh"
+            )
+    else:
+        _check_out(args.out, args.force)
+    with _executor(args) as ex:  # a cluster that cannot be reached is said before anything is written
+        if not args.resume and args.out.exists():
+            shutil.rmtree(args.out)
+        say = (lambda msg: None) if args.quiet else (lambda msg: print(f"sweep: {msg}", file=sys.stderr))
+        datasets: dict = {}
+        if args.datasets:
+            from evaluation.dataset import load_dataset
+
+            for label, path in plan_datasets.items():
+                datasets[label] = load_dataset(Path(path))
+        else:
+            from evaluation.synthetic import simulate_dataset
+
+            for label in plan_datasets:
+                for preset in presets:
+                    world = file.world if file is not None and file.world is not None else _world_for(preset)
+                    say(f"simulating {label} ({world.name}) for {preset}")
+                    datasets[(label, preset)] = simulate_dataset(world, seed=int(label[len("world"):]))
+        args.out.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(json.dumps(plan, indent=1) + "\n", encoding="utf-8")
+        progress = None if args.quiet else say
+        results = run_sweep(
+            members, datasets, configs, args.out, executor=ex, resume=args.resume, progress=progress,
+            task_progress=sys.stderr.isatty(), sources=plan_datasets,
+        )  # fmt: skip
+    print(f"sweep report: {args.out / 'index.html'}  (also report.md, sweep.json, sweep.csv, results.csv,"
+          " figures/, members/)")  # fmt: skip
+    from evaluation.sweep import leader_lines
+
+    for line in leader_lines(results):
+        print(f"  {line}")
+    print(f"{len(members)} runs in {results.wall_s:.1f} s on {results.executor['kind']}"
+          f" ({results.executor['workers']} worker(s))")  # fmt: skip
+    return 0
 
 
 def _world_for(preset: str):
@@ -712,13 +856,14 @@ def _world_for(preset: str):
     return WorldConfig()
 
 
-def _add_run_options(p: argparse.ArgumentParser, out_default: str) -> None:
+def _add_run_options(p: argparse.ArgumentParser, out_default: str, sweep: bool = False) -> None:
     p.add_argument("--out", type=Path, default=Path(out_default), help=f"report folder (default {out_default})")
-    p.add_argument(
-        "--preset", choices=["quick", "standard", "paper"], default=None,
-        help="training budget: quick (< 1 min), standard (default, < 5 min), paper (Table 1, slow)",
-    )
-    p.add_argument("--seed", type=int, default=None, help="seed of every random choice (default 0)")
+    if not sweep:
+        p.add_argument(
+            "--preset", choices=["quick", "standard", "paper"], default=None,
+            help="training budget: quick (< 1 min), standard (default, < 5 min), paper (Table 1, slow)",
+        )
+        p.add_argument("--seed", type=int, default=None, help="seed of every random choice (default 0)")
     p.add_argument("--lookahead", help="comma-separated lookaheads m in frames (default 1,2,3,5,10)")
     p.add_argument("--models", help="comma-separated model names (Name or Name/stream; default all)")
     p.add_argument("--delay-ms", help="round-trip delays for the delay analysis (default: recorded ones)")
@@ -735,24 +880,41 @@ def _add_run_options(p: argparse.ArgumentParser, out_default: str) -> None:
         " lookahead; evaluate's default) or likelihood (the one-step innovations, one fit; run's default,"
         " which keeps the demo within its budget)",
     )
-    p.add_argument(
-        "--export", type=Path, metavar="DIR",
-        help="also write every fitted model of the final fit to DIR (with DIR/manifest.json), for `predict`",
-    )
+    if not sweep:
+        p.add_argument(
+            "--export", type=Path, metavar="DIR",
+            help="also write every fitted model of the final fit to DIR (with DIR/manifest.json), for `predict`",
+        )
     p.add_argument(
         "--config", type=Path, metavar="FILE.toml",
         help="a configuration file ([run], [world] tables; options given here override it)",
     )
-    p.add_argument(
-        "--checkpoints", type=Path, metavar="DIR",
-        help="keep the networks' training state here (default: OUT.training, removed once the report is written)",
-    )
+    if not sweep:
+        p.add_argument(
+            "--checkpoints", type=Path, metavar="DIR",
+            help="keep the networks' training state here (default: OUT.training, removed once the report is written)",
+        )
     p.add_argument(
         "--resume", action="store_true",
-        help="continue an interrupted run from its training state (same command and options)",
+        help="sweep: skip the members already finished in OUT, continue the interrupted ones" if sweep
+        else "continue an interrupted run from its training state (same command and options)",
     )
+    _add_executor_options(p)
     p.add_argument("--force", action="store_true", help="replace a non-empty --out")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def _add_executor_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--workers", type=int, metavar="N",
+        help="fit on a local Dask cluster of N single-threaded worker processes (default: serially, in"
+        " this process); the results are the same",
+    )
+    p.add_argument(
+        "--scheduler", metavar="ADDRESS",
+        help="fit on an existing Dask cluster, given its scheduler's address (tcp://host:8786; default:"
+        " $DASK_SCHEDULER_ADDRESS); every worker must see the same paths as this machine",
+    )
 
 
 # -- predict -----------------------------------------------------------------------------------
@@ -1025,6 +1187,24 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(run, "report")
     run.set_defaults(func=_cmd_run, objective_default="likelihood")
 
+    sw = sub.add_parser(
+        "sweep",
+        help="the same benchmark over several seeds (datasets, presets): the seed-to-seed spread",
+        description="One run per seed x dataset x preset, each with its own report under OUT/members/,"
+        " and a report of each model's MSE over the seeds (mean, standard deviation, how often in the"
+        " confidence set, how often it led). On the simulated world without --datasets.",
+    )
+    sw.add_argument("--seeds", default="0-4", help="the runs' seeds: 0,1,2 or 0-4 (default 0-4)")
+    sw.add_argument("--presets", default="standard", help="comma-separated presets (default standard)")
+    sw.add_argument(
+        "--datasets", metavar="A,B", help="comma-separated dataset folders or sessions (default: the simulated world)"
+    )
+    sw.add_argument(
+        "--world-seeds", metavar="S", help="without --datasets: the simulated worlds' seeds, as --seeds (default 0)"
+    )
+    _add_run_options(sw, "sweep-report", sweep=True)
+    sw.set_defaults(func=_cmd_sweep)
+
     pr = sub.add_parser(
         "predict",
         help="apply a saved (e.g. --export-ed) predictor to a session; write its forecasts as CSV",
@@ -1060,7 +1240,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit code (0 ok, 2 user error, 130 interrupted)."""
+    """Run the command line; returns the exit code (0 ok, 1 a task that could not be finished,
+    2 user error, 130 interrupted)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -1073,3 +1254,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+    except Exception as exc:
+        from evaluation.executor import TaskFailed
+
+        if not isinstance(exc, TaskFailed) or args.debug:
+            raise
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 1

@@ -251,7 +251,9 @@ def without_timing(doc: Mapping[str, Any]) -> dict[str, Any]:
     -------
     dict
         A new document: every key of ``TIMING_FIELDS`` removed at every depth (in objects nested
-        in objects and lists), everything else as it was; ``doc`` is left unchanged.
+        in objects and lists), and the ``executor`` section (where the fits ran, how long the
+        fitting took, which tasks were restarted); everything else as it was; ``doc`` is left
+        unchanged. Two runs of the same seed and preset give the same document on any executor.
 
     Examples
     --------
@@ -260,7 +262,7 @@ def without_timing(doc: Mapping[str, Any]) -> dict[str, Any]:
     """
     if not isinstance(doc, Mapping):
         raise TypeError(f"without_timing needs a results.json document (a mapping), got {type(doc).__name__}")
-    return _drop_timing(doc)
+    return _drop_timing({k: v for k, v in doc.items() if k != "executor"})
 
 
 def _drop_timing(obj: Any) -> Any:
@@ -365,6 +367,8 @@ def run_benchmark(
     extra_specs: Sequence[ModelSpec] = (),
     checkpoints: str | Path | None = None,
     resume: bool = False,
+    executor: Any = None,
+    _gate: contextlib.AbstractContextManager[Any] | None = None,
 ) -> Results:
     """Fit, score and time every model of the run on ``dataset``.
 
@@ -387,6 +391,11 @@ def run_benchmark(
         Continue from the states in ``checkpoints``: finished trainings are not run again, an
         interrupted one goes on from its last epoch; the results are those of an uninterrupted
         run (but for timing).
+    executor : SerialExecutor or DaskExecutor, optional
+        Where the fits run (``evaluation.executor``); default: this process, one after the other.
+        The results are the same on any executor (``without_timing``, and but for the
+        ``executor`` section that describes it); the latency of every model is measured here,
+        in this process, after the fits have returned. The caller owns (and closes) it.
 
     Returns
     -------
@@ -408,7 +417,7 @@ def run_benchmark(
         raise ValueError("resume needs a checkpoints folder")
     where = {"stage": "preparing the run", "done": 0, "total": 0}
     try:
-        return _run(dataset, config, test_dataset, progress, extra_specs, ckdir, resume, where)
+        return _run(dataset, config, test_dataset, progress, extra_specs, ckdir, resume, where, executor, _gate)
     except KeyboardInterrupt as exc:
         from models.resume import TrainingInterrupted
 
@@ -441,6 +450,56 @@ def _stage(ckdir: Path | None, name: str, resume: bool) -> contextlib.AbstractCo
     return checkpointing(ckdir / _stage_folder(name), resume=resume)
 
 
+def _no_log(_msg: str) -> None:
+    """The progress of a task on a worker: not shown (the runner says when it finishes)."""
+
+
+def _executor_words(ex: Any) -> str:
+    d = ex.describe()
+    return f"{d['workers']} Dask worker(s)" + (f" at {d['scheduler']}" if d.get("scheduler") else "")
+
+
+def _streams_task(
+    split: Split, kin_factory: Any, checkpoints: tuple[Path | None, bool], name: str, log: Callable[[str], None]
+) -> StreamSet:
+    """A fold's observation streams (fitting the kinaesthetic regressor), as a task: its
+    training's state goes to the stage ``name`` of the checkpoints folder."""
+    ckdir, resume = checkpoints
+    with _stage(ckdir, name, resume):
+        return build_streams(split, kin_factory=kin_factory, log=log)
+
+
+def _mapping_task(
+    dataset: Dataset, config: RunConfig, checkpoints: tuple[Path | None, bool], log: Callable[[str], None]
+) -> dict[str, Any] | None:
+    """The glove-to-Allegro mapping comparison, as a task (independent of every fit)."""
+    ckdir, resume = checkpoints
+    with _stage(ckdir, "mapping", resume):
+        return _mapping_section(dataset, config, log, mapping_only=False)
+
+
+def _run_task(
+    task: FitTask,
+    streams: StreamSet,
+    masks: list,
+    context: Mapping[str, Any],
+    first: FitResult | None,
+    bases: Mapping[str, FitResult],
+    checkpoints: tuple[Path | None, bool],
+) -> FitResult:
+    """``fit_task`` with its dependencies given as the ``FitResult`` of the tasks they are: the
+    fit at the first m (of a fit-once filter) and the ensemble's bases."""
+    return fit_task(
+        task,
+        streams,
+        masks,
+        context,
+        first=(first.pred, first.fit_s) if first is not None and first.pred is not None else None,
+        bases={b: r.pred for b, r in bases.items() if r.pred is not None},
+        checkpoints=checkpoints,
+    )
+
+
 def _run(
     dataset: Dataset,
     config: RunConfig | None,
@@ -450,7 +509,12 @@ def _run(
     ckdir: Path | None,
     resume: bool,
     where: dict[str, Any],
+    executor: Any = None,
+    gate: contextlib.AbstractContextManager[Any] | None = None,
 ) -> Results:
+    from evaluation.executor import SerialExecutor
+
+    ex = executor if executor is not None else SerialExecutor()
     config = config or RunConfig()
     log = progress if callable(progress) else _Progress(bool(progress))
     t_start = time.perf_counter()
@@ -473,7 +537,6 @@ def _run(
         "seed": config.seed,
         "device": config.device,
         "fps": fps,
-        "fitted": {},
         "kin_factory": _kin_factory(config),
         "fit_objective": config.fit_objective,
     }
@@ -500,12 +563,26 @@ def _run(
         f" lookaheads {lookaheads}"
     )
 
-    # the observation streams of every fold (the stream models are refitted per fold)
-    fold_streams: list[StreamSet] = []
+    # the observation streams of every fold (the stream models are refitted per fold): tasks
+    # the fits depend on; gathered here too, for the sample masks and the streams' summary
+    checkpoints = (ckdir, resume)
+    t_fits = time.perf_counter()
+    if ex.parallel:
+        log(f"fitting on {_executor_words(ex)}: the observation streams of {len(splits)} fold(s) first")
+    stream_h = []
     for split in splits:
         where["stage"] = "building the observation streams (fitting the kinaesthetic regressor)"
-        with _stage(ckdir, f"fold{split.fold}-streams" if cv else "streams", resume):
-            fold_streams.append(build_streams(split, kin_factory=context.get("kin_factory"), log=log))
+        name = f"fold{split.fold}-streams" if cv else "streams"
+        kin, say = context.get("kin_factory"), _no_log if ex.parallel else log
+        stream_h.append(ex.submit(_streams_task, split, kin, checkpoints, name, say, key=name))
+    mapping_h = None
+    if ex.parallel:  # independent of everything else: it runs while the fits do
+        mapping_h = ex.submit(_mapping_task, dataset, config, checkpoints, _no_log, key="mapping")
+    try:
+        fold_streams: list[StreamSet] = [ex.result(h) for h in stream_h]
+    except BaseException:
+        ex.cancel(stream_h + ([mapping_h] if mapping_h is not None else []))
+        raise
     stream_skipped: dict[str, str] = {}
     for f, st in enumerate(fold_streams):
         for k, why in st.skipped.items():
@@ -544,54 +621,75 @@ def _run(
     training: dict[str, dict[str, Any]] = {}
     ensembles: dict[str, dict[str, Any]] = {}  # m -> ensemble key -> its fitted weights (last fold)
     filter_fits: dict[str, dict[str, Any]] = {}  # key -> m -> how the filter was fitted (last fold)
+
+    # the task graph: every (fold, m, model), with its edges to the fold's streams, to the
+    # filter's fit at the first m (fit-once filters) and to the ensemble's bases at this m
+    handles: dict[tuple[int, int, str], Any] = {}
+    order: list[tuple[int, int, ModelSpec]] = []
+    labels: dict[str, str] = {}
+    first_m = lookaheads[0]
     k = 0
-    fitted: dict[tuple[str, int], Any] = {}  # (key, m) -> fitted predictor, of the fold being fitted
-    for f, (split, streams) in enumerate(zip(splits, fold_streams)):
-        fitted = {}
-        fitted_once: dict[str, tuple[Any, float]] = {}  # key -> (predictor fitted at the first m, its fit time)
-        fold_tag = f"fold {split.fold}/{len(splits)} " if cv else ""
-        for m in lookaheads:
-            for spec in runnable:
-                if spec.family is Family.LEARNED and m not in learned_m:
-                    continue
-                if (m, spec.key) in failed:
+    try:
+        for f, split in enumerate(splits):
+            fold_tag = f"fold {split.fold}/{len(splits)} " if cv else ""
+            for m in lookaheads:
+                for spec in runnable:
+                    if spec.family is Family.LEARNED and m not in learned_m:
+                        continue
                     k += 1
-                    continue
-                where.update(stage=f"fitting {spec.key} at m={m}" + (f" (fold {split.fold})" if cv else ""), done=k)
-                k += 1
-                doing = f"{spec.key} (fitted once)" if spec.key in fitted_once else f"fitting {spec.key}"
-                log(f"[{k}/{total}] {fold_tag}m={m}: {doing}")
-                res = fit_task(
-                    FitTask(spec, m, f, split.fold, cv),
-                    streams,
-                    masks[f][m],
-                    context,
-                    first=fitted_once.get(spec.key),
-                    bases={b: fitted[(b, m)] for b in spec.bases if (b, m) in fitted},
-                    checkpoints=(ckdir, resume),
-                )
-                if res.pred is not None and spec.fit_once and spec.key not in fitted_once:
-                    fitted_once[spec.key] = (res.pred, res.fit_s)
-                if res.pred is not None:
-                    fitted[(spec.key, m)] = res.pred
-                    info_fit = getattr(res.pred, "fit_info", None)
-                    if isinstance(info_fit, dict) and f == len(splits) - 1:
-                        filter_fits.setdefault(spec.key, {})[str(m)] = _fit_summary(info_fit)
-                if res.failure is not None:
-                    failed[(m, spec.key)] = res.failure
-                    continue
-                pred, out = res.pred, res.out
-                outs.setdefault((m, spec.key), []).append(out)
-                fit_times.setdefault((m, spec.key), []).append(res.fit_s)
-                last_pred[(m, spec.key)] = pred
-                if res.training is not None:
-                    entry = training.setdefault(spec.key, {}).setdefault(str(m), {})
-                    entry.update(res.training)
-                    if cv:
-                        entry.setdefault("per_fold", []).append({"fold": split.fold, **_fold_summary(res.training)})
-                if f == len(splits) - 1 and res.weights is not None:  # a stacking ensemble's fitted weights
-                    ensembles.setdefault(str(m), {})[spec.key] = res.weights
-    fitted_final = dict(fitted)
+                    first = handles.get((f, first_m, spec.key)) if spec.fit_once and m != first_m else None
+                    bases = {b: handles[(f, m, b)] for b in spec.bases if (f, m, b) in handles}
+                    ftask = FitTask(spec, m, f, split.fold, cv)
+                    if not ex.parallel:  # the task runs as it is submitted: say so first
+                        at = f" (fold {split.fold})" if cv else ""
+                        where.update(stage=f"fitting {spec.key} at m={m}{at}", done=k - 1)
+                        once = first is not None and ex.result(first).pred is not None
+                        doing = f"{spec.key} (fitted once)" if once else f"fitting {spec.key}"
+                        log(f"[{k}/{total}] {fold_tag}m={m}: {doing}")
+                    args = (ftask, stream_h[f], masks[f][m], context, first, bases, checkpoints)
+                    h = ex.submit(_run_task, *args, key=ftask.stage)
+                    handles[(f, m, spec.key)] = h
+                    labels[str(getattr(h, "key", ""))] = f"{fold_tag}m={m}: {spec.key}"
+                    order.append((f, m, spec))
+        if ex.parallel:
+            where["stage"] = f"fitting {total} tasks on {_executor_words(ex)}"
+            for done, h in enumerate(ex.as_completed(list(handles.values())), 1):
+                where["done"] = done
+                log(f"[{done}/{total}] {labels.get(str(h.key), h.key)} finished")
+        results_of = {key: ex.result(h) for key, h in handles.items()}
+    except BaseException:
+        ex.cancel(list(handles.values()) + ([mapping_h] if mapping_h is not None else []))
+        raise
+    fitting_s = time.perf_counter() - t_fits
+    retried = ex.retried(list(handles.values()) + stream_h) if ex.parallel else {}
+    for name, n in retried.items():
+        log(f"task {name} was restarted {n} time(s): its worker died")
+
+    fitted_final: dict[tuple[str, int], Any] = {}  # (key, m) -> fitted predictor of the last fold
+    for f, m, spec in order:  # pooled in the serial order, whatever order they finished in
+        res = results_of[(f, m, spec.key)]
+        if (m, spec.key) in failed:  # failed in an earlier fold: no row, whatever this fold gave
+            continue
+        if res.pred is not None:
+            if f == len(splits) - 1:
+                fitted_final[(spec.key, m)] = res.pred
+            info_fit = getattr(res.pred, "fit_info", None)
+            if isinstance(info_fit, dict) and f == len(splits) - 1:
+                filter_fits.setdefault(spec.key, {})[str(m)] = _fit_summary(info_fit)
+        if res.failure is not None:
+            failed[(m, spec.key)] = res.failure
+            continue
+        outs.setdefault((m, spec.key), []).append(res.out)
+        fit_times.setdefault((m, spec.key), []).append(res.fit_s)
+        last_pred[(m, spec.key)] = res.pred
+        if res.training is not None:
+            entry = training.setdefault(spec.key, {}).setdefault(str(m), {})
+            entry.update(res.training)
+            if cv:
+                entry.setdefault("per_fold", []).append({"fold": splits[f].fold, **_fold_summary(res.training)})
+        if f == len(splits) - 1 and res.weights is not None:  # a stacking ensemble's fitted weights
+            ensembles.setdefault(str(m), {})[spec.key] = res.weights
+    del results_of
 
     rows: list[dict[str, Any]] = []
     statistics: dict[str, Any] = {}
@@ -601,60 +699,63 @@ def _run(
         for sp in splits
     ]
     where.update(stage="scoring and timing", done=k)
-    for m in lookaheads:
-        errs: dict[str, NDArray[np.float64]] = {}
-        segs: dict[str, NDArray[np.int64]] = {}
-        per_obj: dict[str, dict[str, tuple[NDArray[np.float64], NDArray[np.int64]]]] = {}
-        info: dict[str, dict[str, Any]] = {}
-        for spec in runnable:
-            key = (m, spec.key)
-            if spec.family is Family.LEARNED and m not in learned_m:
-                continue
-            if key in failed or len(outs.get(key, [])) != len(splits):
-                reason = failed.get(key, f"not fitted in every fold at m={m}")
-                skipped.append({"model": spec.name, "stream": spec.stream, "reason": reason})
-                continue
-            fo = outs[key]
-            errs[spec.key] = np.concatenate([o.errors for o in fo])
-            segs[spec.key] = np.concatenate([o.segments for o in fo])
-            by_obj: dict[str, list[tuple[NDArray, NDArray]]] = {}
-            for o in fo:
-                for obj, e, sg in o.by_object:
-                    by_obj.setdefault(obj, []).append((e, sg))
-            per_obj[spec.key] = {
-                obj: (np.concatenate([e for e, _ in v]), np.concatenate([sg for _, sg in v]))
-                for obj, v in by_obj.items()
-            }
-            for sp_i, o in enumerate(fo):
-                fold_table[sp_i]["n"][str(m)] = int(o.errors.size)
-                fold_table[sp_i]["mse"].setdefault(str(m), {})[spec.key] = float(np.mean(o.errors**2))
-            trace = _trace(fo)
-            if trace is not None:
-                tr = traces.setdefault(
-                    str(m), {"session": trace["session"], "t": trace["t"], "psi": trace["psi"], "models": {}}
-                )
-                tr["models"][spec.key] = trace["yhat"]
-                if trace.get("modes") is not None:
-                    tr.setdefault("modes", {})[spec.key] = trace["modes"]
-            pred = last_pred[key]
-            timing = time_predictor(pred, [s.select(*spec.inputs) for s in final.test], max_steps=config.timing_steps)
-            cov = math.nan
-            if all(o.variance is not None for o in fo):
-                v = np.concatenate([o.variance for o in fo])
-                cov = metrics.coverage(np.zeros_like(errs[spec.key]), errs[spec.key], v)
-            info[spec.key] = {
-                "spec": spec,
-                "fit_s": float(np.mean(fit_times[key])),
-                "timing": timing,
-                "params": _params(pred),
-                "coverage": cov,
-            }
-        rows += _rows_for(m, errs, segs, per_obj, info, psi_range, config)
-        statistics[str(m)] = _statistics(m, errs, segs, info, config)
+    with gate if gate is not None else contextlib.nullcontext():  # (a sweep: once every member's fits are done)
+        for m in lookaheads:
+            errs: dict[str, NDArray[np.float64]] = {}
+            segs: dict[str, NDArray[np.int64]] = {}
+            per_obj: dict[str, dict[str, tuple[NDArray[np.float64], NDArray[np.int64]]]] = {}
+            info: dict[str, dict[str, Any]] = {}
+            for spec in runnable:
+                key = (m, spec.key)
+                if spec.family is Family.LEARNED and m not in learned_m:
+                    continue
+                if key in failed or len(outs.get(key, [])) != len(splits):
+                    reason = failed.get(key, f"not fitted in every fold at m={m}")
+                    skipped.append({"model": spec.name, "stream": spec.stream, "reason": reason})
+                    continue
+                fo = outs[key]
+                errs[spec.key] = np.concatenate([o.errors for o in fo])
+                segs[spec.key] = np.concatenate([o.segments for o in fo])
+                by_obj: dict[str, list[tuple[NDArray, NDArray]]] = {}
+                for o in fo:
+                    for obj, e, sg in o.by_object:
+                        by_obj.setdefault(obj, []).append((e, sg))
+                per_obj[spec.key] = {
+                    obj: (np.concatenate([e for e, _ in v]), np.concatenate([sg for _, sg in v]))
+                    for obj, v in by_obj.items()
+                }
+                for sp_i, o in enumerate(fo):
+                    fold_table[sp_i]["n"][str(m)] = int(o.errors.size)
+                    fold_table[sp_i]["mse"].setdefault(str(m), {})[spec.key] = float(np.mean(o.errors**2))
+                trace = _trace(fo)
+                if trace is not None:
+                    tr = traces.setdefault(
+                        str(m), {"session": trace["session"], "t": trace["t"], "psi": trace["psi"], "models": {}}
+                    )
+                    tr["models"][spec.key] = trace["yhat"]
+                    if trace.get("modes") is not None:
+                        tr.setdefault("modes", {})[spec.key] = trace["modes"]
+                pred = last_pred[key]
+                test_series = [s.select(*spec.inputs) for s in final.test]
+                timing = time_predictor(pred, test_series, max_steps=config.timing_steps)
+                cov = math.nan
+                if all(o.variance is not None for o in fo):
+                    v = np.concatenate([o.variance for o in fo])
+                    cov = metrics.coverage(np.zeros_like(errs[spec.key]), errs[spec.key], v)
+                info[spec.key] = {
+                    "spec": spec,
+                    "fit_s": float(np.mean(fit_times[key])),
+                    "timing": timing,
+                    "params": _params(pred),
+                    "coverage": cov,
+                }
+            rows += _rows_for(m, errs, segs, per_obj, info, psi_range, config)
+            statistics[str(m)] = _statistics(m, errs, segs, info, config)
 
     where.update(stage="comparing the glove-to-Allegro mappings", done=k)
-    with _stage(ckdir, "mapping", resume):
-        mapping = _mapping_section(dataset, config, log, mapping_only=False)
+    if mapping_h is None:
+        mapping_h = ex.submit(_mapping_task, dataset, config, checkpoints, log, key="mapping")
+    mapping = ex.result(mapping_h)
     sections = {
         "pca": _glove_pca(dataset),
         "mapping": mapping,
@@ -707,6 +808,9 @@ def _run(
     )
     scored = {(f"{r['model']}/{r['stream']}", r["lookahead"]) for r in rows}
     results.fitted = {key: pred for key, pred in fitted_final.items() if key in scored}
+    results.sections["executor"] = ex.describe() | {"fitting_wall_s": fitting_s} | (
+        {"retried": retried} if retried else {}
+    )
     results.wall_s = time.perf_counter() - t_start
     results.sections["warnings"] = _warnings(results)
     return results
