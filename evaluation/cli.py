@@ -1195,7 +1195,7 @@ def build_parser() -> argparse.ArgumentParser:
         " confidence set, how often it led). On the simulated world without --datasets.",
     )
     sw.add_argument("--seeds", default="0-4", help="the runs' seeds: 0,1,2 or 0-4 (default 0-4)")
-    sw.add_argument("--presets", default="standard", help="comma-separated presets (default standard)")
+    sw.add_argument("--presets", "--preset", default="standard", help="comma-separated presets (default standard)")
     sw.add_argument(
         "--datasets", metavar="A,B", help="comma-separated dataset folders or sessions (default: the simulated world)"
     )

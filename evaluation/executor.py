@@ -28,8 +28,11 @@ arguments, and its result is pooled by the runner in the serial order.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import signal
+import threading
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -157,7 +160,8 @@ class DaskExecutor:
             "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
             "distributed.nanny.pre-spawn-environ": _numerical_threads(),
         }
-        with dask.config.set(settings):
+        saved = dict(os.environ)  # Dask's nanny writes the workers' variables into this process's
+        with dask.config.set(settings), _environment_kept(saved), _workers_ignore_ctrl_c():
             cluster = LocalCluster(
                 n_workers=int(workers),
                 threads_per_worker=1,
@@ -260,6 +264,32 @@ class DaskExecutor:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+@contextlib.contextmanager
+def _workers_ignore_ctrl_c() -> Iterator[None]:
+    """Ctrl-C is this process's to handle: the worker processes started inside this block
+    inherit SIGINT ignored (a terminal sends it to the whole process group), so they do not
+    each print a traceback; this process cancels their tasks and shuts them down."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
+@contextlib.contextmanager
+def _environment_kept(saved: dict[str, str]) -> Iterator[None]:
+    """Restore this process's environment to ``saved`` on leaving."""
+    try:
+        yield
+    finally:
+        for k in set(os.environ) - set(saved):
+            del os.environ[k]
+        os.environ.update(saved)
 
 
 def _numerical_threads() -> dict[str, Any]:

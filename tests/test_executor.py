@@ -30,6 +30,16 @@ from tests.test_runner import FAST, make_dataset
 MODELS = ("Persistence", "KalmanCV/vis", "IMM/vis", "Encoder/vis", "StackingEnsemble")
 
 
+def _here() -> tuple[int, dict[str, str]]:
+    import torch
+
+    cores = str(len(os.sched_getaffinity(0)))
+    return torch.get_num_threads(), {k: os.environ.get(k, cores) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+
+
+_HERE = _here()  # (Dask's nanny leaves the workers' variables in this process's environment)
+
+
 @pytest.fixture(scope="module")
 def cluster():
     with DaskExecutor.local(2) as ex:
@@ -54,7 +64,7 @@ def test_the_serial_executor_runs_each_task_as_it_is_submitted() -> None:
 
 def test_a_run_on_two_workers_equals_the_serial_run(cluster) -> None:
     ds = make_dataset(seed=3)
-    config = RunConfig(models=MODELS, **FAST)
+    config = RunConfig(models=MODELS, **(FAST | {"split": "cv", "folds": 2}))
     serial = run_benchmark(ds, config)
     parallel = run_benchmark(ds, config, executor=cluster)
     assert parallel.rows and {r["model"] for r in parallel.rows} >= {"KalmanCV", "Encoder"}
@@ -199,3 +209,17 @@ def test_bad_seed_lists_are_refused(text) -> None:
 
     with pytest.raises(CLIError, match="--seeds"):
         _seed_list(text, "--seeds")
+
+
+def _thread_counts():
+    import torch
+
+    return torch.get_num_threads(), {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+
+
+def test_a_local_worker_computes_with_the_thread_counts_of_this_process(cluster) -> None:
+    """Dask's workers would run OpenBLAS and torch on one thread each; a product split over
+    another number of threads may round differently (a standard run's ridge mapping did, in its
+    last bit), so the workers get this process's counts."""
+    threads, env = cluster.client.submit(_thread_counts, pure=False).result()
+    assert (threads, env) == _HERE  # what this process had before any cluster was started
