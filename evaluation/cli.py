@@ -602,7 +602,12 @@ def _show(results, out: Path, quiet: bool) -> None:
                 for k, v in mapping["rmse"].items()]  # fmt: skip
         glove = f"glove ({mapping['channels']} channels) -> Allegro"
         print(f"mapping, {glove}, RMSE on {n} held-out pairs: {', '.join(said)}")
-    print(f"wall time {results.wall_s:.1f} s")
+    from evaluation.report import executor_line
+
+    print(f"wall time {results.wall_s:.1f} s; fitted on {executor_line(results.sections.get('executor'))}")
+    for name, n in (results.sections.get("executor", {}).get("retried") or {}).items():  # said even with --quiet
+        print(f"note: task {name} was restarted {n} time(s) after its worker died; its results are those of an"
+              " undisturbed fit", file=sys.stderr)  # fmt: skip
     by_reason: dict[str, list[str]] = {}
     for sk in results.skipped:  # said even with --quiet: a model missing from the tables is news
         who = sk["model"] if sk["stream"] == "-" else f"{sk['model']}/{sk['stream']}"

@@ -54,6 +54,43 @@ ALLOWED_FAILURES = 2
 CONNECT_TIMEOUT_S = 5.0
 
 
+#: The toolkit's modules a task may import lazily; imported up front in every worker (and in
+#: this process before a sweep's threads start), because two threads importing modules that
+#: import each other can deadlock (a worker's communication thread unpickling a task's
+#: argument while its task thread imports: ``_DeadlockError ... models.resume``).
+WARM_MODULES = (
+    "numpy", "scipy.optimize", "torch", "estimators", "kinematics", "models", "models.base", "models.checkpoint",
+    "models.presets", "models.resume", "models.training", "models.encoder", "models.ensemble", "models.kin",
+    "models.mapping", "models.paper", "models.pipeline", "evaluation.registry", "evaluation.runner",
+    "evaluation.streams", "evaluation.timing", "evaluation.splits", "evaluation.scoring",
+)  # fmt: skip
+
+
+def warm_imports() -> None:
+    """Import ``WARM_MODULES`` (those that exist) in this process, once."""
+    import importlib
+
+    for name in WARM_MODULES:
+        try:
+            importlib.import_module(name)
+        except ImportError:  # an optional part (e.g. a package without pinocchio)
+            pass
+
+
+def _warm_plugin() -> Any:
+    """A Dask worker plugin that runs ``warm_imports`` on every worker, also on the ones that
+    replace a dead worker, before it runs any task."""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class WarmImports(WorkerPlugin):
+        name = "teleop-intent-warm-imports"
+
+        def setup(self, worker: Any) -> None:
+            warm_imports()
+
+    return WarmImports()
+
+
 class ClusterUnreachable(ConnectionError):
     """The scheduler at the given address did not answer."""
 
@@ -171,6 +208,7 @@ class DaskExecutor:
             )
             try:
                 client = Client(cluster)
+                client.register_plugin(_warm_plugin())
             except BaseException:
                 cluster.close()
                 raise
@@ -190,6 +228,11 @@ class DaskExecutor:
             raise ClusterUnreachable(
                 f"no Dask scheduler answered at {address} within {timeout_s:g} s ({why})"
             ) from None
+        try:
+            client.register_plugin(_warm_plugin())
+        except BaseException:
+            client.close()
+            raise
         return cls(client, None, address)
 
     def submit(self, fn: Callable[..., Any], *args: Any, key: str = "") -> Any:
@@ -253,11 +296,15 @@ class DaskExecutor:
         return doc
 
     def close(self) -> None:
+        """Close the client and the cluster this executor started (once; again is a no-op)."""
+        client, cluster, self.client, self.cluster = self.client, self.cluster, None, None
+        if client is None:
+            return
         try:
-            self.client.close()
+            client.close()
         finally:
-            if self.cluster is not None:
-                self.cluster.close()
+            if cluster is not None:
+                cluster.close()
 
     def __enter__(self) -> DaskExecutor:
         return self

@@ -375,6 +375,21 @@ def _training_rows(results: Results) -> list[dict[str, str]]:
     return out
 
 
+def executor_line(ex: dict[str, Any] | None) -> str:
+    """Where a run's fits ran and how long the fitting took (its ``executor`` section)."""
+    if not ex:
+        return "this process, one fit after the other"
+    where = (
+        "this process, one fit after the other"
+        if ex.get("kind") == "serial"
+        else f"{ex.get('workers', '?')} Dask worker(s)" + (f" at {ex['scheduler']}" if ex.get("scheduler") else "")
+    )
+    took = f", fitting {ex['fitting_wall_s']:.1f} s" if isinstance(ex.get("fitting_wall_s"), (int, float)) else ""
+    again = ex.get("retried") or {}
+    said = f"; restarted after a worker died: {', '.join(f'{k} ({n}×)' for k, n in again.items())}" if again else ""
+    return where + took + said
+
+
 def _objective_line(results: Results) -> str:
     """What the filters' parameters were chosen by, from each filter's own fit record."""
     used: dict[str, set[str]] = {}
@@ -681,6 +696,7 @@ def _context(results: Results, figs: dict[str, bytes]) -> dict[str, Any]:
             f"{results.machine.get('cpu')} ({results.machine.get('cores')} cores), Python {results.machine.get('python')}",
         ),
         ("wall time", f"{results.wall_s:.1f} s"),
+        ("fitted on", executor_line(results.sections.get("executor"))),
     ]
     tables = [
         {"m": int(m), "ms": int(m) / fps * 1000, "rows": _model_rows(results, int(m))}

@@ -313,6 +313,8 @@ def run_sweep(
         finally:
             if gate is not None:
                 gate.arrive()
+        for name, n in (results.sections.get("executor", {}).get("retried") or {}).items():
+            say(f"member {mb.label}: task {name} was restarted {n} time(s) after its worker died")
         with locks["report"]:
             write_report(results, folder / mb.label, force=True)
         shutil.rmtree(ck, ignore_errors=True)
@@ -328,6 +330,11 @@ def run_sweep(
             except KeyboardInterrupt:
                 raise KeyboardInterrupt(_interrupted(len(docs), len(members), folder)) from None
     else:
+        from evaluation.executor import warm_imports
+
+        warm_imports()  # before the threads: concurrent first imports of modules can deadlock
+        import evaluation.report  # noqa: F401  (the reports are written from the threads)
+
         gate = _Gate(len(todo))
         locks["report"] = gate.lock
         threads = []
