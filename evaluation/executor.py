@@ -32,6 +32,7 @@ import contextlib
 import logging
 import os
 import signal
+import sys
 import threading
 import uuid
 from collections.abc import Callable, Iterable, Iterator
@@ -344,12 +345,16 @@ def _numerical_threads() -> dict[str, Any]:
 
     Dask starts its workers with ``OMP_NUM_THREADS=MKL_NUM_THREADS=OPENBLAS_NUM_THREADS=1``;
     here each is what this process has (the variable if set, else the libraries' default of
-    one thread per core), so that a worker computes exactly what a serial run computes.
+    one thread per core; ``OMP_NUM_THREADS`` and ``MKL_NUM_THREADS``, which torch reads, are torch's current count where
+    torch is loaded), so that a worker computes exactly what a serial run computes.
     """
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     env: dict[str, Any] = {"MALLOC_TRIM_THRESHOLD_": 65536}
     for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         env[name] = os.environ.get(name, str(cores))
+    torch = sys.modules.get("torch")
+    if torch is not None:  # torch's count may have been set at run time (torch.set_num_threads)
+        env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(torch.get_num_threads())  # (torch reads both)
     return env
 
 

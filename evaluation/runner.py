@@ -699,6 +699,7 @@ def _run(
         for sp in splits
     ]
     where.update(stage="scoring and timing", done=k)
+    mapping = ex.result(mapping_h) if mapping_h is not None else None  # no worker busy while timing
     with gate if gate is not None else contextlib.nullcontext():  # (a sweep: once every member's fits are done)
         for m in lookaheads:
             errs: dict[str, NDArray[np.float64]] = {}
@@ -753,9 +754,8 @@ def _run(
             statistics[str(m)] = _statistics(m, errs, segs, info, config)
 
     where.update(stage="comparing the glove-to-Allegro mappings", done=k)
-    if mapping_h is None:
-        mapping_h = ex.submit(_mapping_task, dataset, config, checkpoints, log, key="mapping")
-    mapping = ex.result(mapping_h)
+    if mapping_h is None:  # serially: after the scoring, as it always ran
+        mapping = ex.result(ex.submit(_mapping_task, dataset, config, checkpoints, log, key="mapping"))
     sections = {
         "pca": _glove_pca(dataset),
         "mapping": mapping,

@@ -440,13 +440,14 @@ def _figures(results: SweepResults) -> dict[str, bytes]:
                     if (x["dataset"], x["preset"], x["lookahead"], x["model"], x["stream"])
                     == (ds, preset, m, r["model"], r["stream"])
                 ]  # fmt: skip
-                ax.scatter(vals, [i] * len(vals), s=12, color="#1f6feb", alpha=0.7, zorder=3)
+                colour = "#d9730d" if r["family"] == "learned" else "#1f6feb"  # networks: their seed matters
+                ax.scatter(vals, [i] * len(vals), s=12, color=colour, alpha=0.7, zorder=3)
                 ax.plot([r["mse_min"], r["mse_max"]], [i, i], color="#8ba3c7", lw=1, zorder=2)
                 ax.scatter([r["mse_mean"]], [i], marker="|", s=120, color="#0f2540", zorder=4)
             ax.set_yticks(range(len(keys)), [k.replace("_", r"\_") for k in keys], fontsize=7)
             ax.invert_yaxis()
             ax.set_xscale("log")
-            ax.set_xlabel("test MSE (rad²), one dot per seed; bar: mean")
+            ax.set_xlabel("test MSE (rad²), one dot per seed (orange: learned, blue: classical); bar: mean")
             ax.set_title(f"{ds}, {preset}, m = {m}: seed-to-seed spread", fontsize=9)
             ax.grid(True, alpha=0.3)
             buf = io.BytesIO()

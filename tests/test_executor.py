@@ -30,18 +30,23 @@ from tests.test_runner import FAST, make_dataset
 MODELS = ("Persistence", "KalmanCV/vis", "IMM/vis", "Encoder/vis", "StackingEnsemble")
 
 
+_HERE: dict[str, tuple] = {}
+_ENV0 = dict(os.environ)
+
+
 def _here() -> tuple[int, dict[str, str]]:
     import torch
 
     cores = str(len(os.sched_getaffinity(0)))
-    return torch.get_num_threads(), {k: os.environ.get(k, cores) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
-
-
-_HERE = _here()  # (Dask's nanny leaves the workers' variables in this process's environment)
+    return torch.get_num_threads(), {
+        "OMP_NUM_THREADS": str(torch.get_num_threads()),
+        "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", cores),
+    }
 
 
 @pytest.fixture(scope="module")
 def cluster():
+    _HERE["at start"] = _here()  # this process's counts when the workers were started
     with DaskExecutor.local(2) as ex:
         yield ex
 
@@ -222,4 +227,5 @@ def test_a_local_worker_computes_with_the_thread_counts_of_this_process(cluster)
     another number of threads may round differently (a standard run's ridge mapping did, in its
     last bit), so the workers get this process's counts."""
     threads, env = cluster.client.submit(_thread_counts, pure=False).result()
-    assert (threads, env) == _HERE  # what this process had before any cluster was started
+    assert (threads, env) == _HERE["at start"]
+    assert os.environ.get("PYTHONHASHSEED") is None or "PYTHONHASHSEED" in _ENV0  # (env left as it was)
