@@ -485,6 +485,11 @@ def _run_config(args: argparse.Namespace, file=None):
     return RunConfig(**kw)
 
 
+def _differs(old: dict, new: dict) -> str:
+    """The top-level keys in which two ``--resume`` stamps differ, comma-separated."""
+    return ", ".join(sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k)))
+
+
 def _training_folder(args: argparse.Namespace, fingerprint: dict) -> tuple[Path, bool]:
     """The folder of training states (``--checkpoints`` or ``OUT.training``) and whether the
     user named it; checks ``--resume`` against what is there."""
@@ -503,9 +508,8 @@ def _training_folder(args: argparse.Namespace, fingerprint: dict) -> tuple[Path,
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise CLIError(f"--resume: {stamp} is damaged ({exc}); delete {folder} and start afresh") from None
         if old != fingerprint:
-            keys = sorted(k for k in set(old) | set(fingerprint) if old.get(k) != fingerprint.get(k))
             raise CLIError(
-                f"--resume: {folder} is the state of another run (differs in {', '.join(keys)});"
+                f"--resume: {folder} is the state of another run (differs in {_differs(old, fingerprint)});"
                 " use the same options, or drop --resume to start afresh"
             )
         return folder, explicit
@@ -806,9 +810,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         except (OSError, json.JSONDecodeError, UnicodeDecodeError):
             raise CLIError(f"--resume: {args.out} holds no sweep to continue (no readable sweep-plan.json)") from None
         if old != plan:
-            keys = sorted(k for k in set(old) | set(plan) if old.get(k) != plan.get(k))
             raise CLIError(
-                f"--resume: {args.out} is another sweep (differs in {', '.join(keys)}); use the same options,"
+                f"--resume: {args.out} is another sweep (differs in {_differs(old, plan)}); use the same options,"
                 " or drop --resume to start afresh"
             )
     else:

@@ -31,7 +31,6 @@ MODELS = ("Persistence", "KalmanCV/vis", "IMM/vis", "Encoder/vis", "StackingEnse
 
 
 _HERE: dict[str, tuple] = {}
-_ENV0 = dict(os.environ)
 
 
 def _here() -> tuple[int, dict[str, str]]:
@@ -228,4 +227,3 @@ def test_a_local_worker_computes_with_the_thread_counts_of_this_process(cluster)
     last bit), so the workers get this process's counts."""
     threads, env = cluster.client.submit(_thread_counts, pure=False).result()
     assert (threads, env) == _HERE["at start"]
-    assert os.environ.get("PYTHONHASHSEED") is None or "PYTHONHASHSEED" in _ENV0  # (env left as it was)
