@@ -83,6 +83,7 @@ from torch import nn
 
 from estimators.interface import BasePredictor, Series
 from models.base import NetworkModel, config_from_dict, config_to_dict, glorot_uniform_, init_linear_
+from models.inference import EncoderPlan, PlannedModule
 from models.pipeline import sliding_windows
 from models.presets import ModelKind
 from models.training import ScalingMode, TrainConfig, TrainData
@@ -304,7 +305,7 @@ class EncoderBlock(nn.Module):
         return h + f
 
 
-class EncoderNet(nn.Module):
+class EncoderNet(PlannedModule, nn.Module):
     """The whole network: (B, T, C) scaled windows → (B, 1) scaled ψ[n + m].
 
     Parameters
@@ -324,7 +325,12 @@ class EncoderNet(nn.Module):
     fetching their parameters costs more than the arithmetic. The plan is rebuilt whenever a
     parameter changes (its version counter or storage) and on ``train()``/``eval()``,
     ``load_state_dict`` and ``.to()``; a test checks it against the module path.
+
+    ``numpy_plan()`` is the same forward pass for one window in numpy (``models.inference``:
+    on one channel the blocks are one exact constant), what ``EncoderPredictor.step`` runs.
     """
+
+    _plan_builder = EncoderPlan
 
     def __init__(
         self, window: int, config: EncoderConfig | None = None,
@@ -354,6 +360,7 @@ class EncoderNet(nn.Module):
         for layer in (*self.hidden, self.out):
             init_linear_(layer, generator)
         self._plan = None
+        self._drop_numpy_plan()
 
     # -- module path ---------------------------------------------------------------------------
     def pool(self, x: torch.Tensor) -> torch.Tensor:
@@ -610,8 +617,10 @@ class EncoderPredictor(NetworkModel, BasePredictor):
     ``fit`` trains on every window of r frames whose target ψ[n + m] (the series' reference
     ``psi``, or the stream itself where a series has none) is finite and whose last frame has
     seen a finite observation; missing inputs are filled as the module docstring says.
-    ``step`` keeps the last r (filled, scaled) observations in a ring buffer and runs one forward
-    pass under ``torch.inference_mode()``; ``predict_series`` runs the same windows in batches.
+    ``step`` keeps the last r (filled, scaled) observations in a ring buffer and runs the net's
+    numpy plan on them (``EncoderNet.numpy_plan``, equal to the torch forward to float32
+    rounding; weights changed in place take effect at the next ``reset``); ``predict_series``
+    runs the same windows through torch, in batches.
     """
 
     arch: ClassVar[str] = "EncoderPredictor"
@@ -647,10 +656,11 @@ class EncoderPredictor(NetworkModel, BasePredictor):
         self.config = config or EncoderConfig()
         self.train_config = train_config
         self.name = name
-        self._buf = np.zeros(2 * self.window, dtype=np.float32)
+        self._buf = np.zeros(2 * self.window, dtype=np.float64)  # the numpy plan's input
         self._pos = 0
         self._seen = False
         self._last = math.nan
+        self._mn, self._scale = 0.0, 1.0  # x_scaler_'s, as floats, from the first reset after a fit
 
     # -- parameters / checkpoints --------------------------------------------------------------
     def get_params(self) -> dict[str, Any]:
@@ -749,6 +759,11 @@ class EncoderPredictor(NetworkModel, BasePredictor):
         self._pos = 0
         self._seen = False
         self._last = math.nan
+        if self.net_ is not None:  # weights edited in place since the plan was built: rebuild it
+            self.net_.refresh_numpy_plan()
+        sc = self.x_scaler_
+        if sc is not None:  # the step's scaling as Python floats (the scaler changes at fit/load)
+            self._mn, self._scale = float(sc.min_), float(sc.scale_)  # type: ignore[arg-type]
 
     def _step(self, z: float | ArrayLike) -> float:
         try:
@@ -758,8 +773,7 @@ class EncoderPredictor(NetworkModel, BasePredictor):
             if a.size != 1:
                 raise ValueError(f"{self.name}.step takes one value per frame, got shape {np.shape(z)}") from None
             z = float(a[0])
-        sc = self.x_scaler_
-        mn, scale = float(sc.min_), float(sc.scale_)  # type: ignore[union-attr, arg-type]
+        mn, scale = self._mn, self._scale
         if math.isfinite(z):
             v = (z - mn) / scale
             if not self._seen:  # earlier frames of the window take the first observation
@@ -774,9 +788,7 @@ class EncoderPredictor(NetworkModel, BasePredictor):
         self._buf[i] = v
         self._buf[i + r] = v
         self._pos = i = (i + 1) % r
-        x = torch.from_numpy(self._buf[i : i + r]).view(1, r, 1)  # (1, T, C) oldest first
-        with torch.inference_mode():
-            y = float(self.net_(x))  # type: ignore[misc]
+        y = self.net_.numpy_plan()(self._buf[i : i + r])  # type: ignore[union-attr]  # oldest first
         return y * scale + mn
 
     def _predict_series(self, series: Series) -> NDArray[np.float64]:
@@ -812,7 +824,7 @@ class EncoderPredictor(NetworkModel, BasePredictor):
             return
         r = self.window
         tail = np.concatenate([np.full(r, filled[0]), filled])[-r:]  # last r filled values
-        v = sc.transform(tail).astype(np.float32)  # type: ignore[union-attr]
+        v = sc.transform(tail)  # type: ignore[union-attr]  # as step scales each value
         self._buf[:r] = v
         self._buf[r:] = v
         self._pos = 0

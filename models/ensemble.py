@@ -155,7 +155,7 @@ class StackingEnsemble(BasePredictor):
             streams += [k for k in keys if k not in streams]
         self.streams = tuple(streams)
         self.n_streams = len(self.streams)  # instance capability: the columns step takes
-        self._idx = [np.array([self.streams.index(k) for k in keys]) for _, keys in parsed]
+        self._cols = [tuple(self.streams.index(k) for k in keys) for _, keys in parsed]  # per base
         self.coef_: NDArray[np.float64] | None = None
         self.intercept_ = 0.0
         self.n_fit_ = 0
@@ -220,14 +220,18 @@ class StackingEnsemble(BasePredictor):
             p.reset()
 
     def _step(self, z: float | ArrayLike) -> float:
-        zz = np.atleast_1d(np.asarray(z, dtype=np.float64))
-        if zz.shape != (self.n_streams,):
-            raise ValueError(f"{self.name}.step takes {self.n_streams} values {self.streams}, got {zz.shape}")
+        if type(z) is tuple and len(z) == self.n_streams:  # checked floats (BasePredictor.step)
+            zz: Any = z
+        else:
+            zz = tuple(np.atleast_1d(np.asarray(z, dtype=np.float64)).tolist())
+            if len(zz) != self.n_streams:
+                raise ValueError(f"{self.name}.step takes {self.n_streams} values {self.streams}, got {len(zz)}")
         acc = self.intercept_
         coef = self.coef_
         assert coef is not None
-        for j, ((p, keys), idx) in enumerate(zip(self.bases, self._idx)):
-            zb = zz[idx[0]] if len(keys) == 1 else zz[idx]
+        for j, ((p, _keys), cols) in enumerate(zip(self.bases, self._cols)):
+            # one stream: a float (the base's fast path); several: an array of them
+            zb = zz[cols[0]] if len(cols) == 1 else np.array([zz[c] for c in cols])
             acc += coef[j] * p.step(zb)
         return acc
 

@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 from torch import nn
 
 from models.base import NetworkModel, config_from_dict, config_to_dict, init_linear_
+from models.inference import PlannedModule, dense_plan, scaled_plan
 from models.presets import ModelKind
 from models.training import ScalingMode, TrainConfig, TrainData
 
@@ -42,8 +43,13 @@ class KinConfig:
             raise ValueError(f"KinConfig.hidden must be one or more widths >= 1, got {self.hidden}")
 
 
-class KinMLP(nn.Module):
-    """(B, 16) scaled joint angles → (B, 1) scaled ψ: Linear-ReLU layers, then Linear."""
+class KinMLP(PlannedModule, nn.Module):
+    """(B, 16) scaled joint angles → (B, 1) scaled ψ: Linear-ReLU layers, then Linear.
+
+    ``numpy_plan()``: the same for one vector in numpy (``models.inference``).
+    """
+
+    _plan_builder = dense_plan
 
     def __init__(self, config: KinConfig | None = None, generator: torch.Generator | None = None):
         super().__init__()
@@ -192,15 +198,12 @@ class KinRegressor(NetworkModel):
     def predict_one(self, q: ArrayLike) -> float:
         """ψ_kin (rad) of one joint vector (16,): the per-frame call of the paper pipeline.
 
-        Equals ``predict(q)`` (to float32 rounding: batch 1 vs a batch) without its checks.
+        Equals ``predict(q)`` (to float32 rounding: the torch forward in float32, this one in
+        numpy, float64, ``models.inference``) without its checks.
         """
-        net = self._check_net()
-        sx, sy = self.x_scaler_, self.y_scaler_
+        self._check_net()
         v = np.asarray(q, dtype=np.float64).reshape(N_JOINTS)
-        x = torch.from_numpy(((v - sx.min_) / sx.scale_).astype(np.float32)).view(1, N_JOINTS)  # type: ignore[union-attr, operator]
-        with torch.inference_mode():
-            y = float(net(x))
-        return float((y * sy.scale_ + sy.min_)[0])  # type: ignore[union-attr, operator, index]
+        return float(scaled_plan(self)(v)[0])  # the MLP in numpy, the scalers folded into it
 
     def __repr__(self) -> str:
         return f"KinRegressor(hidden={self.config.hidden}, name={self.name!r})"

@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 from torch import nn
 
 from models.base import NetworkModel, config_from_dict, config_to_dict, init_linear_
+from models.inference import PlannedModule, dense_plan, scaled_plan
 from models.pipeline import MinMaxScaler
 from models.presets import ModelKind, Preset, preset_config
 from models.training import ScalingMode, TrainConfig, TrainData
@@ -90,8 +91,13 @@ class MappingConfig:
             raise ValueError(f"MappingConfig: hidden and layers must be >= 1, got {self}")
 
 
-class MappingMLP(nn.Module):
-    """(B, G) scaled glove readings → (B, 16) scaled Allegro angles (G = ``n_glove``)."""
+class MappingMLP(PlannedModule, nn.Module):
+    """(B, G) scaled glove readings → (B, 16) scaled Allegro angles (G = ``n_glove``).
+
+    ``numpy_plan()``: the same for one vector in numpy (``models.inference``).
+    """
+
+    _plan_builder = dense_plan
 
     def __init__(
         self,
@@ -230,6 +236,13 @@ class MappingNet(NetworkModel):
             y = net(xs).double().numpy()  # (N, 16)
         out = self.y_scaler_.inverse_transform(y)  # type: ignore[union-attr]
         return out[0] if single else out
+
+    def predict_one(self, q_dhg: ArrayLike) -> NDArray[np.float64]:
+        """Allegro angles (16,), rad, of one glove reading (G,): the control loop's per-frame
+        call, in numpy with the scalers folded in (``models.inference``); equals
+        ``predict(q_dhg)`` to float32 rounding, without its checks."""
+        self._check_net()
+        return scaled_plan(self)(np.asarray(q_dhg, dtype=np.float64).reshape(-1))
 
 
 @dataclass

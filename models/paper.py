@@ -99,7 +99,7 @@ class PaperPipeline:
         """One frame of Algorithm 1: ψ_vis[n] (NaN = not detected) and q_arh[n] (16,) →
         ψ̂[n + m] (rad). Changes the encoders' windows."""
         kin = self.kin.predict_one(q_arh)
-        return self.ensemble.step(np.array([psi_vis, kin]))
+        return self.ensemble.step((float(psi_vis), kin))  # a tuple of floats: the checks' fast path
 
 
 def fit_paper_pipeline(
