@@ -61,6 +61,7 @@ __all__ = [
     "read_document",
     "register_format",
     "registered_formats",
+    "sha256_file",
     "versions",
     "write_document",
 ]
@@ -130,6 +131,18 @@ def atomic_write(path: Path, write: Callable[[Path], Any]) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def sha256_file(path: Path) -> str:
+    """The SHA-256 of a file's bytes, hex (read in 1 MiB chunks): what a saved document records
+    of the binary file beside it, and checks on reading."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def write_document(path: Path, doc: Mapping[str, Any]) -> Path:

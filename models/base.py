@@ -20,6 +20,7 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
+from models.checkpoint import load_checkpoint, register_architecture, registered_architectures, save_checkpoint
 from models.pipeline import MinMaxScaler
 from models.presets import ModelKind, Preset, preset_config
 from models.resume import TrainingStore
@@ -37,14 +38,6 @@ __all__ = [
     "glorot_uniform_",
     "registered_architectures",
 ]
-
-_REGISTRY: dict[str, type[NetworkModel]] = {}
-
-
-def registered_architectures() -> dict[str, type[NetworkModel]]:
-    """Architecture name → class, for every network model a checkpoint may hold."""
-    return dict(_REGISTRY)
-
 
 def glorot_uniform_(
     w: torch.Tensor, fan_in: int, fan_out: int, generator: torch.Generator | None
@@ -120,7 +113,7 @@ class NetworkModel:
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
         if cls.arch:
-            _REGISTRY[cls.arch] = cls
+            register_architecture(cls)
 
     # -- to implement ------------------------------------------------------------------------
     def get_params(self) -> dict[str, Any]:
@@ -184,15 +177,11 @@ class NetworkModel:
 
     def save(self, path: Any) -> Any:
         """Write a checkpoint (see ``models.checkpoint.save_checkpoint``)."""
-        from models.checkpoint import save_checkpoint
-
         return save_checkpoint(self, path)
 
     @classmethod
     def load(cls, path: Any) -> Self:
         """Read a checkpoint of this class (``ValueError`` if it holds another)."""
-        from models.checkpoint import load_checkpoint
-
         return load_checkpoint(path, expect=cls)  # type: ignore[return-value]
 
     def _after_load(self) -> None:

@@ -30,7 +30,6 @@ through :func:`load_network_predictor`, which ``models`` registers for this form
 
 from __future__ import annotations
 
-import hashlib
 import importlib.metadata
 import json
 import os
@@ -47,8 +46,23 @@ from safetensors.torch import load_file, save_file
 
 from estimators.interface import BasePredictor
 from estimators.saving import atomic_write as _atomic_write
-from models.base import NetworkModel, registered_architectures
+from estimators.saving import sha256_file as _sha256
 from models.pipeline import MinMaxScaler
+
+#: Architecture name → class of every network model a checkpoint may hold; ``NetworkModel``
+#: subclasses with an ``arch`` register here as they are defined (``register_architecture``),
+#: so this module needs nothing of ``models.base`` (which imports it).
+_REGISTRY: dict[str, type] = {}
+
+
+def register_architecture(cls: type) -> None:
+    """Let checkpoints hold ``cls`` under its ``arch`` name."""
+    _REGISTRY[cls.arch] = cls
+
+
+def registered_architectures() -> dict[str, type]:
+    """Architecture name → class, for every network model a checkpoint may hold."""
+    return dict(_REGISTRY)
 
 __all__ = ["FORMAT", "checkpoint_paths", "load_checkpoint", "load_network_predictor", "save_checkpoint"]
 
@@ -80,15 +94,7 @@ def _versions() -> dict[str, str]:
     }
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def save_checkpoint(model: NetworkModel, path: str | os.PathLike[str]) -> Path:
+def save_checkpoint(model: Any, path: str | os.PathLike[str]) -> Path:
     """Write a fitted network model as ``path.safetensors`` + ``path.json``.
 
     Parameters
@@ -103,7 +109,8 @@ def save_checkpoint(model: NetworkModel, path: str | os.PathLike[str]) -> Path:
     Path
         The JSON file.
     """
-    if not isinstance(model, NetworkModel) or not model.arch:
+    cls = _REGISTRY.get(getattr(model, "arch", "") or "")
+    if cls is None or not isinstance(model, cls):
         raise TypeError(f"save_checkpoint takes a network model, got {type(model).__name__}")
     net = model._check_net()
     weights, meta = checkpoint_paths(path)
@@ -254,8 +261,8 @@ def _weights(
 
 def load_checkpoint(
     path: str | os.PathLike[str],
-    expect: type[NetworkModel] | NetworkModel | None = None,
-) -> NetworkModel:
+    expect: Any = None,
+) -> Any:
     """Read a checkpoint written by :func:`save_checkpoint`; return a new, fitted model.
 
     Parameters

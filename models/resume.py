@@ -44,6 +44,8 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+from estimators.saving import atomic_write, sha256_file
+
 __all__ = [
     "STATE_FORMAT",
     "ResumeError",
@@ -203,8 +205,6 @@ def save_state(
     ``extra`` holds further tensors of the loop (step mode: the permutation ``order`` and the
     weight average, ``ema.<i>`` per parameter).
     """
-    from models.checkpoint import _atomic_write, _sha256
-
     tensors: dict[str, torch.Tensor] = {}
     for k, v in model.state_dict().items():
         tensors[f"model.{k}"] = v.detach().to("cpu").contiguous()
@@ -219,7 +219,7 @@ def save_state(
     for k, v in (extra or {}).items():
         tensors[f"extra.{k}"] = v.detach().to("cpu").contiguous()
     weights, meta = state_files(stem)
-    _atomic_write(weights, lambda tmp: save_file(tensors, str(tmp), metadata={"format": STATE_FORMAT}))
+    atomic_write(weights, lambda tmp: save_file(tensors, str(tmp), metadata={"format": STATE_FORMAT}))
     doc = {
         "format": STATE_FORMAT,
         "schedule": schedule,
@@ -231,10 +231,10 @@ def save_state(
             "val_loss": [float(v) for v in loop["val_loss"]],
         },
         "has_best": best_state is not None,
-        "tensors": {"file": weights.name, "sha256": _sha256(weights)},
+        "tensors": {"file": weights.name, "sha256": sha256_file(weights)},
     }
     text = json.dumps(doc, indent=1, allow_nan=False)
-    _atomic_write(meta, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8"))
+    atomic_write(meta, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8"))
 
 
 @dataclass
@@ -256,8 +256,6 @@ def load_state(stem: Path, *, schedule: dict[str, Any], data: str) -> LoadedStat
     ResumeError
         If it is damaged, of another format, or was written for another schedule or other data.
     """
-    from models.checkpoint import _sha256
-
     weights, meta = state_files(stem)
     if not meta.is_file():
         return None
@@ -279,7 +277,7 @@ def load_state(stem: Path, *, schedule: dict[str, Any], data: str) -> LoadedStat
             f"{meta}: cannot resume, the state was trained on other data (another dataset, seed or"
             " split); run without --resume to start afresh"
         )
-    if not weights.is_file() or doc.get("tensors", {}).get("sha256") != _sha256(weights):
+    if not weights.is_file() or doc.get("tensors", {}).get("sha256") != sha256_file(weights):
         raise ResumeError(f"{weights}: missing or not the tensors {meta.name} was written with; delete both")
     try:
         t = load_file(str(weights))
