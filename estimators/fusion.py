@@ -6,9 +6,11 @@ R_kin) with each stream's own noise (``fit``: each stream's error against the re
 training series). At a frame where one stream is NaN (an ArUco marker lost, say) the filter
 updates with the other one only; where both are NaN it only predicts.
 
-The fast backend applies the two measurements as sequential scalar updates, which for a diagonal
-R is exact (the joint Gaussian factorises); the filterpy backend makes one joint update with the
-finite rows of H and R. The tests check they agree to 1e-9.
+Both backends apply the two measurements as sequential scalar updates, which for a diagonal R
+is exact (the joint Gaussian factorises): the fast backend in its own loop, the filterpy backend
+through ``kalman.SequentialKalmanFilter`` (filterpy's ``update_sequential`` per finite stream,
+skipping a NaN one), not one joint update — whose 2×2 innovation covariance is ill-conditioned
+after a gap. The tests check the two backends agree to 1e-9.
 
 A fusion predictor takes a ``Series`` with two columns (``n_streams = 2``), e.g.
 ``series.select("vis", "kin")``, and ``step([z_vis, z_kin])``. ``step`` refuses anything but two

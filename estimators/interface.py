@@ -417,8 +417,10 @@ class BasePredictor(abc.ABC):
 
         Changes the per-session state (the filter state or the input window), unless the
         observation is refused (``checks_observations``: ``ValueError`` / ``TypeError``, the state
-        unchanged).
+        unchanged); ``NotFittedError`` before a required ``fit``.
         """
+        if not self._fitted and self.requires_fit:
+            self._check_fitted()
         if self.checks_observations:
             k = self.n_streams
             if k != 1:

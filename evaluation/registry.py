@@ -95,8 +95,9 @@ def _classical(name: str, stream: str, make: Callable[[int, str], Predictor]) ->
 def default_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, str]]:
     """Every model of a default run, and those that could not be built with the reason.
 
-    ``context`` carries run settings a builder may need (``preset``, ``seed``, ``device``,
-    ``fps``, ``windows``, ``fit_objective``).
+    ``context`` carries the run settings the builders read (``preset``, ``seed``, ``device``,
+    ``fit_objective``) and, for an ensemble, ``bases``. The encoders' windows r are the
+    paper's (10 frames on ψ_vis, 20 on ψ_kin), fixed here, not read from the context.
     """
     specs: list[ModelSpec] = []
     missing: dict[str, str] = {}

@@ -147,6 +147,10 @@ def verdict(results: Results) -> list[str]:
 
 
 # -- figures -----------------------------------------------------------------------------------
+#: How the mode-probability panel names an IMM's motion models (``estimators.MotionModel``).
+_MODE_WORDS = {"hold": "hold", "cv": "move (CV)", "ca": "accelerate (CA)", "damped": "damped"}
+
+
 def _figures(results: Results) -> dict[str, bytes]:
     import matplotlib
 
@@ -217,7 +221,9 @@ def _figures(results: Results) -> dict[str, bytes]:
         axes[0].legend(fontsize=7, loc="upper right")
         if mode_key:
             p = np.asarray(modes[mode_key])
-            axes[1].stackplot(t, p.T, labels=["hold", "move", "accelerate"][: p.shape[1]], alpha=0.8)
+            names = (tr.get("mode_names") or {}).get(mode_key) or [f"mode {j}" for j in range(p.shape[1])]
+            labels = [_MODE_WORDS.get(n, n) for n in names][: p.shape[1]]  # the predictor's own modes
+            axes[1].stackplot(t, p.T, labels=labels, alpha=0.8)
             axes[1].set_ylim(0, 1)
             axes[1].set_ylabel("P(mode)")
             axes[1].set_title(_tex(f"{mode_key}: mode probabilities"), fontsize=8)
@@ -410,6 +416,11 @@ def _objective_line(results: Results) -> str:
 def _split_line(ds: dict[str, Any]) -> str:
     if ds["split"] == "cv":
         text = f"cv (rolling origin, {ds.get('folds')} folds), gap {ds['gap']} frames; test frames over all folds {ds['frames']['test']}"
+    elif ds["split"] == "time" and ds.get("test_dataset"):  # --test: train / val 0.9 / 0.1
+        text = (
+            f"time: each session of the first dataset cut 0.9 / 0.1 into train / validation, all of"
+            f" {ds['test_dataset']} test; gap {ds['gap']} frames; frames per part {ds['frames']}"
+        )
     elif ds["split"] == "time":
         text = f"time (0.8 / 0.1 / 0.1), gap {ds['gap']} frames; frames per part {ds['frames']}"
     else:

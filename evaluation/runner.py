@@ -736,6 +736,7 @@ def _run(
                     tr["models"][spec.key] = trace["yhat"]
                     if trace.get("modes") is not None:
                         tr.setdefault("modes", {})[spec.key] = trace["modes"]
+                        tr.setdefault("mode_names", {})[spec.key] = trace.get("mode_names")
                 pred = last_pred[key]
                 test_series = [s.select(*spec.inputs) for s in final.test]
                 timing = time_predictor(pred, test_series, max_steps=config.timing_steps)
@@ -953,6 +954,8 @@ def _predict_fold(pred: Any, spec: ModelSpec, streams: StreamSet, masks: list, m
             trace = {"session": s.name, "t": s.t, "psi": s.psi, "yhat": yhat}
             if hasattr(pred, "mode_probabilities_series"):
                 trace["modes"] = pred.mode_probabilities_series(series)
+                modes = getattr(getattr(pred, "config", None), "modes", None)  # the modes, in order
+                trace["mode_names"] = [getattr(md, "value", str(md)) for md in modes] if modes else None
     return _FoldOut(
         errors=np.concatenate(e_all),
         segments=np.concatenate(s_all),
@@ -995,6 +998,7 @@ def _trace(folds: list[_FoldOut]) -> dict[str, Any] | None:
         "psi": np.concatenate(out["psi"]),
         "yhat": np.concatenate(out["yhat"]),
         "modes": np.concatenate(out["modes"]) if out["modes"] else None,
+        "mode_names": parts[0].get("mode_names"),
     }
 
 
