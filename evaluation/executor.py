@@ -36,7 +36,7 @@ import sys
 import threading
 import uuid
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 __all__ = [
@@ -175,7 +175,6 @@ class DaskExecutor:
     client: Any
     cluster: Any = None
     address: str | None = None
-    _retries: dict[str, int] = field(default_factory=dict)
 
     parallel = True
 
@@ -280,7 +279,6 @@ class DaskExecutor:
             found = self.client.run_on_scheduler(lost)
         except Exception:  # a scheduler that cannot run code (locked down): unknown, not zero
             return {}
-        self._retries.update(found)
         return {_task_name(k): n for k, n in found.items()}
 
     def worker_pids(self) -> dict[str, int]:

@@ -203,12 +203,10 @@ class EncoderPlan:
         if self.channels == 1:
             k = sum(_univariate_block_constant(b, pre) for b in net.blocks)
             self.constant = float(k)  # what the blocks add to every frame of the window
-            if self.pool_time:
-                self._head = head.first_bias_shifted(self.constant)
-                self._call: Callable[[NDArray[Any]], float] = self._univariate_time
-            else:
-                self._head = head.first_bias_shifted(self.constant)
-                self._call = self._univariate_channels
+            self._head = head.first_bias_shifted(self.constant)  # head(· + K): K in its first bias
+            self._call: Callable[[NDArray[Any]], float] = (
+                self._univariate_time if self.pool_time else self._univariate_channels
+            )
         else:
             self.constant = math.nan
             self._blocks = [_FullBlock(b, pre) for b in net.blocks]
