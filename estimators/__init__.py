@@ -9,6 +9,7 @@
 from estimators._common import FilterTrace
 from estimators._fitting import FitBoundWarning, FitWarning
 from estimators._models import Backend, FitObjective, MotionModel
+from estimators.checks import check_predictor
 from estimators.fusion import IMMFusion, KalmanFusion
 from estimators.imm import DAMPED_MODES, IMMConfig, IMMPredictor
 from estimators.interface import (
@@ -24,7 +25,8 @@ from estimators.persistence import Persistence
 from estimators.saving import load_predictor, register_format
 from estimators.vision import ArucoAngleEstimator, VisionError
 
-# the filter file format registers its loader with estimators.saving (after the filters exist)
+# the filter file format registers its loader with estimators.saving, and its writer and reader
+# with estimators._common for the filters' save / load (after the filters exist)
 from estimators import _filter_file  # noqa: F401  # isort: skip
 
 __all__ = [
@@ -50,6 +52,7 @@ __all__ = [
     "Series",
     "Stream",
     "VisionError",
+    "check_predictor",
     "load_predictor",
     "register_format",
 ]

@@ -1,6 +1,6 @@
 """Opening any saved predictor by its format tag, and the strict JSON reading every format shares.
 
-DESIGN.md, "Saving and deploying a predictor". Three kinds of saved predictor exist:
+docs/architecture.md, "Saving and deploying a predictor". Three kinds of saved predictor exist:
 
 ================================  ==========================================  =================
 format tag                        what                                        defined in
@@ -15,7 +15,7 @@ format tag                        what                                        de
 :func:`load_predictor` reads the ``format`` tag of a file (or of a folder's ``manifest.json``)
 and hands the path to the loader registered for that tag with :func:`register_format`. The
 filters register theirs when ``estimators`` is imported; the networks and composites are defined
-in ``models``, which this package may not import (DESIGN.md, "Layout and who may import whom"),
+in ``models``, which this package may not import (docs/architecture.md, "Layout and who may import whom"),
 so ``models`` registers its loaders when *it* is imported. For a tag that is not registered yet,
 ``load_predictor`` looks the tag up in :data:`FORMAT_PROVIDERS` — a fixed table in this module,
 naming the package of the project that defines each known tag — imports that package through
@@ -25,24 +25,33 @@ written here, and each loader picks its class from a fixed table of its own.
 
 The helpers below (``read_document``, ``check_keys`` and the value checks) are the one
 implementation of "validated key by key on load": every fault is a ``ValueError`` that names the
-file and the key (dotted for nested keys, e.g. ``fitted.r_``).
+file and the key (dotted for nested keys, e.g. ``fitted.r_``). Beside them are the project's one
+atomic write (``atomic_file``, ``atomic_write``, ``atomic_folder``), the one file hash
+(``sha256_file``) and the one conversion of a config dataclass to and from JSON values
+(``config_to_dict``, ``config_from_dict``), which the networks' checkpoints, the filter files,
+datasets and reports share.
 
 This module imports nothing of the project but the predictor interface.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import importlib
 import importlib.metadata
 import json
 import math
 import numbers
 import os
+import shutil
 import tempfile
 import types
-from collections.abc import Callable, Mapping
+import typing
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -52,9 +61,13 @@ from estimators.interface import Predictor
 __all__ = [
     "FORMAT_PROVIDERS",
     "MANIFEST",
+    "atomic_file",
+    "atomic_folder",
     "atomic_write",
     "check_keys",
     "check_versions",
+    "config_from_dict",
+    "config_to_dict",
     "confined",
     "format_of",
     "load_predictor",
@@ -119,17 +132,62 @@ def versions() -> dict[str, str]:
 
 
 # -- writing ------------------------------------------------------------------------------------
-def atomic_write(path: Path, write: Callable[[Path], Any]) -> None:
-    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it to ``path``:
-    a reader never sees half a file."""
+# The one implementation of "build under a temporary name beside the output, rename it into
+# place" for every file and folder the project writes (saved predictors, checkpoints, training
+# states, datasets, reports): an interrupted write leaves the previous output (or nothing), never
+# half of one. The temporary name is in the output's own folder, so the rename stays on one file
+# system and is atomic (``os.replace``); nothing is fsynced, so this guards against a crash of
+# the writer, not against a power cut.
+@contextmanager
+def atomic_file(path: Path) -> Iterator[Path]:
+    """Yield a temporary file beside ``path``; when the block ends it replaces ``path``
+    (``os.replace``), and if the block or the rename fails it is removed."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
+    tmp = Path(name)
     try:
-        write(Path(tmp))
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def atomic_write(path: Path, write: Callable[[Path], Any]) -> None:
+    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it to ``path``
+    (:func:`atomic_file`): a reader never sees half a file."""
+    with atomic_file(path) as tmp:
+        write(tmp)
+
+
+@contextmanager
+def atomic_folder(path: Path) -> Iterator[Path]:
+    """Yield an empty temporary folder beside ``path``; when the block ends it takes ``path``'s
+    place, and if the block fails it is removed.
+
+    A folder already at ``path`` is moved aside first (to a name of its own) and removed once
+    the new one is in place, or moved back if that rename fails. Whether it may be replaced at
+    all is the caller's to decide beforehand.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        yield tmp
+        if path.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
+            old.rmdir()  # a free name beside path, which the rename takes
+            path.rename(old)
+            try:
+                tmp.rename(path)
+            except BaseException:
+                old.rename(path)
+                raise
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 
@@ -150,6 +208,81 @@ def write_document(path: Path, doc: Mapping[str, Any]) -> Path:
     text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
     atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     return path
+
+
+# -- configs as JSON -----------------------------------------------------------------------------
+_Config = TypeVar("_Config")
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """A config dataclass as plain JSON values, its fields in their order.
+
+    Enums by their value, nested dataclasses as objects, tuples, lists and arrays as lists,
+    numpy scalars as Python numbers, mapping keys as strings; :func:`config_from_dict` reads it
+    back. Floats are left as they are, so ``json.dumps`` writes them by ``repr`` and they read
+    back to the same double.
+    """
+    if not dataclasses.is_dataclass(config) or isinstance(config, type):
+        raise TypeError(f"config_to_dict takes a dataclass instance, not {type(config).__name__}")
+    return {f.name: _plain(getattr(config, f.name)) for f in dataclasses.fields(config)}
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, enum.Enum):
+        return value.value
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return config_to_dict(value)
+    if isinstance(value, (tuple, list, np.ndarray)):
+        return [_plain(v) for v in value]
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def config_from_dict(cls: type[_Config], d: Mapping[str, Any]) -> _Config:
+    """The ``cls`` that :func:`config_to_dict` wrote as ``d`` (e.g. read from a JSON file).
+
+    Each value is read by its field's annotation: a nested dataclass from its object, a tuple
+    from a list (element by element, so a tuple of dataclasses too), an enum from its value.
+    Anything else goes to ``cls`` as it is, whose ``__post_init__`` validates it. A field that
+    ``d`` lacks takes its default, so a file written before the field was added still reads.
+
+    Raises
+    ------
+    ValueError
+        If ``d`` has a key that is not a field of ``cls`` (a config of another version), naming
+        the class and its fields; or whatever ``cls`` raises for a bad value.
+    """
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls) if f.init]  # type: ignore[arg-type]
+    unknown = sorted(set(d) - set(names), key=str)
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown field(s) {unknown}; its fields are {sorted(names)}")
+    return cls(**{k: _from_plain(v, hints[k]) for k, v in d.items()})
+
+
+def _from_plain(value: Any, hint: Any) -> Any:
+    """``value`` (plain JSON) as the annotated type ``hint``, where the annotation says how."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):  # X | None: the X, unless it is None
+        options = [a for a in args if a is not type(None)]
+        return value if value is None or len(options) != 1 else _from_plain(value, options[0])
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint) and isinstance(value, Mapping):
+        return config_from_dict(hint, value)
+    if origin is tuple and isinstance(value, list):
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_from_plain(v, args[0]) for v in value)
+        if len(args) == len(value):
+            return tuple(_from_plain(v, a) for v, a in zip(value, args))
+        return tuple(value)  # of the wrong length: cls says so
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        try:
+            return hint(value)
+        except (ValueError, TypeError):  # not one of its values: cls says so, naming them
+            return value
+    return value
 
 
 # -- reading ------------------------------------------------------------------------------------

@@ -50,8 +50,6 @@ class, name or lookahead differs from the manifest's.
 from __future__ import annotations
 
 import os
-import shutil
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar
@@ -60,7 +58,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from estimators import saving
-from estimators.interface import BasePredictor, Series, Stream, aligned_targets
+from estimators.interface import BasePredictor, Series, Stream, aligned_targets, check_series_values
 from estimators.saving import MANIFEST, array, check_keys, confined, fault, integer, number, string
 
 try:  # Python >= 3.11
@@ -170,6 +168,11 @@ class StackingEnsemble(BasePredictor):
                 f"{self.name} reads streams {self.streams}; series {series.name!r} has"
                 f" {series.streams} (missing {missing})"
             )
+        # BasePredictor's value check, on the columns the ensemble reads: a series holding ±inf
+        # is refused here, before any base runs over it (a base refusing it would do so after
+        # the bases before it had run and changed their state)
+        if self.checks_observations:
+            check_series_values(series.select(*self.streams), self.name)
 
     def _select(self, series: Series, keys: tuple[str, ...]) -> Series:
         return series.select(*keys)
@@ -271,9 +274,7 @@ class StackingEnsemble(BasePredictor):
         for p, _ in self.bases:
             if not callable(getattr(p, "save", None)):
                 raise TypeError(f"{self.name}: base {getattr(p, 'name', p)!r} ({type(p).__name__}) cannot be saved")
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
-        try:
+        with saving.atomic_folder(folder) as tmp:
             entries = []
             for j, (p, keys) in enumerate(self.bases):
                 written = Path(p.save(tmp / f"base{j}_{_safe(str(p.name))}"))
@@ -300,17 +301,6 @@ class StackingEnsemble(BasePredictor):
                 "versions": saving.versions(),
             }
             saving.write_document(tmp / MANIFEST, doc)
-            if folder.exists():
-                old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".old", dir=folder.parent))
-                old.rmdir()
-                folder.rename(old)
-                tmp.rename(folder)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                tmp.rename(folder)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
         return folder
 
     @classmethod

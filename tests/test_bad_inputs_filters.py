@@ -12,7 +12,8 @@ HOLD; IMM; Kalman and IMM fusion), on both backends where there are two.
    parameters on both: the documented choice).
 4. Garbage: ±inf, |z| > ``MAX_ABS_OBSERVATION``, non-numbers and a wrong number of values raise
    ``ValueError`` / ``TypeError`` from ``step``, ``predict_series`` and ``fit``, and leave the
-   state exactly as it was.
+   state exactly as it was (``step``'s refusals here only for the filters the registry does not
+   build: the contract, tests/test_check_predictor.py, checks them for every model it builds).
 5. Hypothesis fuzzing of ``step`` and ``reset``: only those exceptions, where the policy says, and
    every accepted step gives a finite ψ̂ (Persistence: NaN until its first finite observation),
    equal to what the same accepted inputs alone give, and equal across the two backends.
@@ -433,10 +434,18 @@ def good_and_bad(pred) -> tuple[list, list[tuple[object, type[Exception]]]]:
     return good, bad
 
 
-@pytest.mark.parametrize(("name", "backend"), CASES, ids=IDS)
+#: The predictors of FACTORIES that the registry does not build. For every model of the registry,
+#: on both backends, the same promise is the contract's "refused" check
+#: (tests/test_check_predictor.py: the same garbage, its exceptions naming the predictor, every
+#: output and forecast variance after it equal to a clean predictor's).
+NOT_IN_REGISTRY = [(n, b) for n, b in CASES if n in ("KalmanHOLD", "KalmanFusionCA")]
+
+
+@pytest.mark.parametrize(("name", "backend"), NOT_IN_REGISTRY, ids=[f"{n}-{b.value}" for n, b in NOT_IN_REGISTRY])
 def test_garbage_is_refused_and_leaves_the_state_alone(name: str, backend: Backend) -> None:
     """Each refused observation raises the documented exception naming the value; a predictor
-    that was sent garbage between its good observations gives exactly what a clean one gives."""
+    that was sent garbage between its good observations gives exactly what a clean one gives,
+    its x, P and forecast variance included."""
     pred, clean = make(name, backend), make(name, backend)
     good, bad = good_and_bad(pred)
     for i, v in enumerate(good):

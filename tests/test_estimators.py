@@ -1,4 +1,5 @@
-"""The classical predictors of ψ: one contract over every predictor, then Persistence, the Kalman
+"""The classical predictors of ψ: what the contract (tests/test_check_predictor.py) does not
+check — fitted forecasts better than nothing, the trace — then Persistence, the Kalman
 predictors (NIS in its χ² bounds, a forecast that leaves the state alone) and the IMM (filterpy's
 transition convention, identical modes = one Kalman filter, 10^5 stable steps, hold vs move).
 
@@ -27,7 +28,6 @@ from estimators import (
     MotionModel,
     NotFittedError,
     Persistence,
-    Predictor,
     Series,
 )
 from estimators._models import forecast_row, process_noise, transition_matrix
@@ -99,41 +99,23 @@ def series_for(pred: object, s: Session, kin: np.ndarray) -> Series:
     return both_series(s, kin) if two else vis_series(s)
 
 
-# -- one contract over every predictor ----------------------------------------------------------
+# -- what the contract does not check ---------------------------------------------------------
+# The interface's promises (predict_series == the step loop, reset, NaN, refusals, save / load,
+# working before fit) are checked over every model of the registry, on both backends, by
+# tests/test_check_predictor.py; here what is particular to the filters.
 @pytest.mark.parametrize(("name", "backend"), CASES, ids=[f"{n}-{b.value}" for n, b in CASES])
-def test_contract(name: str, backend: Backend) -> None:
-    """Interface, predict_series == the step loop, fit on dataset-format sessions."""
+def test_fitted_filters_beat_the_variance_and_trace_what_they_predict(name: str, backend: Backend) -> None:
+    """Default names, fit on dataset-format sessions, a forecast better than nothing, and the
+    trace (forecast, forecast variance) equal to predict_series."""
     train = [move_and_hold(400, seed) for seed in (1, 2)]
     test_s, test_kin, _ = move_and_hold(150 if backend is Backend.FILTERPY else 600, 3)
     pred = FACTORIES[name](3, backend)
-    assert isinstance(pred, Predictor)
     assert pred.lookahead == 3 and pred.name == name
     series = series_for(pred, test_s, test_kin)
-
-    # works before fit (requires_fit is False), NaN included, never raises
-    assert not pred.requires_fit and pred.handles_missing
-    before = pred.predict_series(series)
-    assert before.shape == (len(series),)
-
-    # fit learns on train only and returns self
-    assert pred.fit([series_for(pred, s, k) for s, k, _ in train]) is pred
+    pred.fit([series_for(pred, s, k) for s, k, _ in train])
     out = pred.predict_series(series)
 
-    # predict_series equals reset + a loop of step, exactly
-    pred.reset()
     z = series.z if pred.n_streams == 2 else series.z[:, 0]
-    loop = np.array([pred.step(v) for v in z])
-    np.testing.assert_array_equal(out, loop)
-
-    # it leaves the state as after the last frame: the next step agrees with the loop's
-    after_series = pred.step(z[-1])
-    pred.predict_series(series)
-    assert pred.step(z[-1]) == after_series
-
-    # a second run gives the same (reset really resets)
-    np.testing.assert_array_equal(pred.predict_series(series), out)
-
-    # finite once the stream has been observed, and better than nothing
     first = int(np.flatnonzero(np.isfinite(z if z.ndim == 1 else z[:, 0]))[0])
     assert np.all(np.isfinite(out[first:]))
     target = series.psi[3:]
@@ -147,11 +129,6 @@ def test_contract(name: str, backend: Backend) -> None:
         assert isinstance(tr, FilterTrace)
         np.testing.assert_array_equal(tr.forecast, out)
         assert np.all(tr.forecast_variance > 0)
-
-    # the wrong number of streams is refused, naming it
-    other = vis_series(test_s) if pred.n_streams == 2 else both_series(test_s, test_kin)
-    with pytest.raises(ValueError, match="stream"):
-        pred.predict_series(other)
 
 
 @pytest.mark.parametrize("name", list(FACTORIES))

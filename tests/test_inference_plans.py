@@ -183,10 +183,3 @@ def test_a_copied_or_pickled_predictor_steps_as_the_original() -> None:
     q = np.linspace(0, 1, 16)
     one = kin.predict_one(q)
     assert pickle.loads(pickle.dumps(kin)).predict_one(q) == one and copy.deepcopy(kin).predict_one(q) == one
-
-
-def test_an_unfitted_network_steps_into_not_fitted_error() -> None:
-    from estimators import NotFittedError
-
-    with pytest.raises(NotFittedError, match="not fitted"):
-        EncoderPredictor(5).step(0.1)  # not an AttributeError on a missing scaler or plan

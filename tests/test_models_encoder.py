@@ -81,16 +81,6 @@ def test_predict_series_equals_the_step_loop_with_gaps(fitted):
     np.testing.assert_allclose(batch, loop, rtol=0, atol=1e-6, equal_nan=True)
 
 
-def test_predict_series_leaves_the_state_of_the_step_loop(fitted):
-    _, z = sine(100)
-    z[95:] = np.nan
-    s1, s2 = series(z[:60]), series(z[60:])
-    fitted.predict_series(s1)  # state as after s1's last frame
-    cont = np.array([fitted.step(v) for v in s2.z[:, 0]])
-    full = fitted.predict_series(series(z))
-    np.testing.assert_allclose(cont, full[60:], atol=1e-6)
-
-
 def test_short_series_and_all_missing(fitted):
     _, z = sine(4)  # shorter than the window: padded with its first observation
     s = series(z)

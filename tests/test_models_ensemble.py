@@ -164,21 +164,6 @@ def test_input_errors():
         StackingEnsemble([(Echo(), ("vis", "kin"))])
 
 
-def test_ensemble_of_encoders_equals_its_step_loop():
-    t = np.arange(600) * 0.02
-    a = np.sin(2 * np.pi * 0.3 * t)
-    z = np.stack([a + 0.01 * np.sin(37 * t), a], axis=1)
-    z[100:110, 0] = np.nan
-    s = Series(t, z, ("vis", "kin"), a)
-    e1, e2 = EncoderPredictor(6, 1, TINY, FAST), EncoderPredictor(9, 1, TINY, FAST)
-    ens = StackingEnsemble([(e1, "vis"), (e2, "kin")])
-    ens.fit([Series(t[:400], z[:400], s.streams, a[:400])], [Series(t[400:], z[400:], s.streams, a[400:])])
-    ens.reset()
-    loop = np.array([ens.step(row) for row in z])
-    np.testing.assert_allclose(ens.predict_series(s), loop, atol=1e-5, equal_nan=True)
-
-
-
 # -- the paper pipeline ---------------------------------------------------------------------
 def fake_sessions(rng, n_sessions=3, n=260):
     """Sessions with a ψ that the Allegro joints determine (ψ = q₀ − q₅) and a noisy ψ_vis."""

@@ -1,10 +1,14 @@
-"""Saving and loading predictors: every model of the registry round-trips exactly, a damaged or
-edited file is refused naming the key, and ``load_predictor`` opens each format by its tag.
+"""Saving and loading predictors: the runner's copies of a fitted filter round-trip exactly, a
+damaged or edited file is refused naming the key, and ``load_predictor`` opens each format by its
+tag.
 
-Every model of ``evaluation.registry.default_specs`` is built, fitted on small synthetic series
-(the ensembles on the bases fitted before them, as the runner does), saved, loaded and compared:
-filters to 1e-12 (``predict_series``, the ``step`` loop and ``forecast_variance``), networks and
-everything holding one to 1e-6.
+That every model of ``evaluation.registry.default_specs`` round-trips (built at one lookahead,
+fitted, saved, loaded by ``load_predictor`` and by its class, and compared: class, name,
+lookahead, parameters, ``predict_series``, the ``step`` loop, ``forecast_variance``) is the
+contract's ``save_load`` check, tests/test_check_predictor.py. Here every model is fitted on small
+synthetic series as the runner fits it (the ensembles on the bases fitted before them), and what
+the contract does not build is round-tripped: a filter fitted at the first m and copied with
+another ``lookahead``, as the runner reuses it, compared to 1e-12.
 """
 
 from __future__ import annotations
@@ -48,6 +52,8 @@ SPECS = {s.key: s for s in default_specs(dict(CONTEXT))[0]}
 #: (key, m): the filters at two lookaheads (the second as the runner makes it: a copy with
 #: ``lookahead`` set), the networks and ensembles at one.
 CASES = [(k, m) for k, s in SPECS.items() for m in ((1, 3) if s.family is Family.CLASSICAL else (1,))]
+#: The runner's copies: a filter fitted at m = 1 with ``lookahead`` set to 3 afterwards.
+COPIES = [(k, m) for k, m in CASES if m != 1 and SPECS[k].fit_once]
 
 
 def series_set(seed: int, n: int, count: int, name: str) -> list[Series]:
@@ -113,7 +119,7 @@ def same(a: np.ndarray, b: np.ndarray, tol: float) -> None:
     np.testing.assert_allclose(b, a, rtol=0, atol=tol, equal_nan=True)
 
 
-# == 1. every model of the registry round-trips ====================================================
+# == 1. the runner's copies of a fitted filter round-trip ==========================================
 def test_the_cases_cover_every_model_of_the_registry_and_every_filter_class() -> None:
     assert {k for k, _ in CASES} == set(SPECS) and len(SPECS) >= 20
     # every class of estimators that implements the predictor interface has a filter format
@@ -127,8 +133,8 @@ def test_the_cases_cover_every_model_of_the_registry_and_every_filter_class() ->
     assert set(_filter_file._CLASSES.values()) == found
 
 
-@pytest.mark.parametrize(("key", "m"), CASES, ids=[f"{k}-m{m}" for k, m in CASES])
-def test_a_loaded_model_predicts_what_it_did_before_saving(run, tmp_path: Path, key: str, m: int) -> None:
+@pytest.mark.parametrize(("key", "m"), COPIES, ids=[f"{k}-m{m}" for k, m in COPIES])
+def test_a_loaded_copy_predicts_what_it_did_before_saving(run, tmp_path: Path, key: str, m: int) -> None:
     pred = run[(key, m)]
     inputs = SPECS[key].inputs
     series = [s.select(*inputs) for s in TEST]
@@ -460,7 +466,7 @@ def test_every_tag_the_models_package_registers_is_in_the_fixed_provider_table()
 
 
 def test_estimators_never_imports_models_or_evaluation() -> None:
-    """The import rule (DESIGN.md): in estimators' sources no import statement names an upper
+    """The import rule (docs/architecture.md): in estimators' sources no import statement names an upper
     package; the registry is the one way a network or composite reaches ``load_predictor``."""
     bad = []
     for f in sorted((ROOT / "estimators").rglob("*.py")):
