@@ -27,7 +27,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -50,6 +49,7 @@ from estimators import (
     Persistence,
     Series,
 )
+from evaluation.timing import machine_info
 
 DT = 1.0 / 30.0  # s, a 30 fps camera
 
@@ -206,28 +206,12 @@ def max_difference(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> float:
     return worst
 
 
-def machine() -> dict[str, str]:
-    """CPU name (from /proc/cpuinfo), cores and the Python, numpy, scipy, filterpy versions."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import filterpy
-    import scipy
-
-    return {
-        "cpu": cpu,
-        "cores": str(os.cpu_count()),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "filterpy": filterpy.__version__,
-        "load_average_1min": f"{os.getloadavg()[0]:.2f}" if hasattr(os, "getloadavg") else "?",
-    }
+def machine() -> dict[str, object]:
+    """The machine (``evaluation.timing.machine_info``: CPU, cores, Python, numpy, platform)
+    with the scipy and filterpy versions, and the load average over the last minute."""
+    info = machine_info(("scipy", "filterpy"))
+    info["load_average_1min"] = f"{os.getloadavg()[0]:.2f}" if hasattr(os, "getloadavg") else "?"
+    return info
 
 
 def run(
@@ -345,7 +329,7 @@ def coast_table(gaps: Sequence[int], names: Sequence[str], distance: dict, taus:
     return "\n".join(lines)
 
 
-def table(rows: Sequence[Row], info: dict[str, str], args: argparse.Namespace) -> str:
+def table(rows: Sequence[Row], info: dict[str, object], args: argparse.Namespace) -> str:
     head = (
         f"{'estimator':16s} {'backend':9s} {'step p50 µs':>12s} {'step p99 µs':>12s}"
         f" {'series frames/s':>16s} {'fit s':>7s} {'fast/filterpy':>14s} {'max |Δ| rel':>12s}"

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -41,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch
 
 from estimators import Series
+from evaluation.timing import cpu_name
 from models import (
     EncoderPredictor,
     MappingNet,
@@ -80,16 +80,6 @@ class TorchStep:
         with torch.inference_mode():
             y = float(self.enc.net_(x))
         return y * scale + mn
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def timed(fn, args_list, warmup: int) -> tuple[float, float]:

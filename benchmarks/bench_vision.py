@@ -27,6 +27,7 @@ import numpy as np
 from estimators.vision import ArucoAngleEstimator
 from evaluation.synthetic.camera import Camera, draw_effects
 from evaluation.synthetic.config import WorldConfig
+from evaluation.timing import cpu_name
 
 
 def frames(n: int, seed: int = 0) -> tuple[list[np.ndarray], np.ndarray]:
@@ -43,16 +44,6 @@ def frames(n: int, seed: int = 0) -> tuple[list[np.ndarray], np.ndarray]:
         sub = 0.8 * np.sin(2 * np.pi * 0.3 * (t[k] + np.linspace(-0.015, 0.015, 5)))
         out.append(cam.render(sub, uv[k], fx, k))
     return out, psi
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def timed(fn) -> tuple[float, float]:

@@ -1,12 +1,21 @@
 """Small pieces the classical predictors share: the lookahead check, the per-frame trace, and
-saving to / loading from a filter file."""
+saving to / loading from a filter file.
+
+The filter file's writer and reader live in ``estimators._filter_file``, which imports every
+filter class; every filter class imports this module, so an import of ``_filter_file`` here
+would close an import loop. ``SavedAsFilterFile`` calls them through a table that
+``_filter_file`` fills when it is imported (:func:`register_filter_file`); the package imports
+it once the filters exist.
+"""
 
 from __future__ import annotations
 
 import numbers
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,7 +25,7 @@ try:  # Python >= 3.11
 except ImportError:  # pragma: no cover - Python 3.10
     from typing_extensions import Self
 
-__all__ = ["FilterTrace", "SavedAsFilterFile", "check_lookahead"]
+__all__ = ["FilterTrace", "SavedAsFilterFile", "check_lookahead", "register_filter_file"]
 
 
 def check_lookahead(lookahead: object, name: str) -> int:
@@ -64,6 +73,17 @@ class FilterTrace:
     weight: NDArray[np.float64] | None = None
 
 
+#: ``estimators._filter_file``'s ``save_filter`` and ``load_filter``, which it registers when
+#: imported (``register_filter_file``); ``SavedAsFilterFile`` calls them through this table.
+_FILTER_FILE: dict[str, Callable[..., Any]] = {}
+
+
+def register_filter_file(save: Callable[..., Path], load: Callable[..., Any]) -> None:
+    """Make ``SavedAsFilterFile.save`` / ``load`` call ``save(pred, path)`` and
+    ``load(path, expect=cls)``."""
+    _FILTER_FILE.update(save=save, load=load)
+
+
 class SavedAsFilterFile:
     """``save`` / ``load`` of a classical predictor as one JSON file (``estimators._filter_file``:
     format ``teleop-intent-filter/1``, its config and fitted ``_`` attributes)."""
@@ -74,9 +94,7 @@ class SavedAsFilterFile:
 
         The per-session state is not saved: a loaded predictor starts as after ``reset()``.
         """
-        from estimators._filter_file import save_filter
-
-        return save_filter(self, path)  # type: ignore[arg-type]
+        return _FILTER_FILE["save"](self, path)  # type: ignore[no-any-return]
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Self:
@@ -88,6 +106,4 @@ class SavedAsFilterFile:
             For any fault in the file: a missing or extra key, a wrong type, a non-finite or
             wrong-shape array, an unknown class, another format tag (naming the file and the key).
         """
-        from estimators._filter_file import load_filter
-
-        return load_filter(path, expect=cls)  # type: ignore[arg-type, return-value]
+        return _FILTER_FILE["load"](path, expect=cls)  # type: ignore[no-any-return]

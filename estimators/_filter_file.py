@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from estimators import saving
+from estimators._common import register_filter_file
 from estimators._models import Backend, MotionModel, check_transition
 from estimators.fusion import IMMFusion, KalmanFusion
 from estimators.imm import IMMConfig, IMMPredictor
@@ -108,17 +109,6 @@ def _fitted_names(pred: BasePredictor) -> tuple[str, ...]:
 
 
 # -- writing ------------------------------------------------------------------------------------
-def _plain(value: Any) -> Any:
-    """A config value as JSON (enums → values, tuples and arrays → lists, numpy → Python)."""
-    if isinstance(value, enum.Enum):
-        return value.value
-    if isinstance(value, (tuple, list, np.ndarray)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def _fitted_attributes(pred: BasePredictor) -> list[str]:
     return sorted(k for k in vars(pred) if k.endswith("_") and not k.startswith("_"))
 
@@ -151,7 +141,7 @@ def filter_document(pred: BasePredictor) -> dict[str, Any]:
     elif isinstance(pred, IMMPredictor):
         arguments = {"backend": pred.backend.value}
     if isinstance(pred, (KalmanPredictor, IMMPredictor)):
-        config = {f.name: _plain(getattr(pred.config, f.name)) for f in fields(pred.config)}
+        config = saving.config_to_dict(pred.config)
         dt = float(pred.dt)
     doc = {
         "format": FORMAT,
@@ -400,3 +390,4 @@ def load_filter(path: str | os.PathLike[str], expect: type[BasePredictor] | None
 
 
 saving.register_format(FORMAT, load_filter)
+register_filter_file(save_filter, load_filter)  # SavedAsFilterFile.save / load, see estimators._common

@@ -10,12 +10,14 @@ when run, so ``teleop-intent --help`` is fast.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 from evaluation.dataset import DatasetError
+from evaluation.presets import PRESET_NAMES
 
 __all__ = ["CLIError", "build_parser", "main"]
 
@@ -39,20 +41,27 @@ def _is_dataset_or_session(path: Path) -> bool:
     return path.suffix.lower() in SESSION_READERS
 
 
-def _progress_line():
-    """A callback drawing a progress line on stderr when it is a terminal (else None)."""
-    if not sys.stderr.isatty():
-        return None
+def _wants_progress(args: argparse.Namespace) -> bool:
+    """Whether a command shows progress: not with ``--quiet``, and only when stderr is a terminal.
 
-    def show(line: str) -> None:
-        print(f"\r{line}\033[K", end="", file=sys.stderr, flush=True)
+    The bars (``models.progress``) keep silent off a terminal by themselves; asking first spares
+    a command in a log or a pipe the import of ``models`` (and with it torch) for a bar never
+    drawn.
+    """
+    return not args.quiet and sys.stderr.isatty()
 
-    return show
 
+@contextlib.contextmanager
+def _reading_bar(args: argparse.Namespace) -> Iterator[Callable[[str], None] | None]:
+    """The progress callback of the importers (``evaluation.ingest``): each line it is given
+    becomes the text of a bar, wiped when the block ends; None where no progress is shown."""
+    if not _wants_progress(args):
+        yield None
+        return
+    from models.progress import progress_bar
 
-def _end_progress(progress) -> None:
-    if progress is not None:
-        print("\r\033[K", end="", file=sys.stderr, flush=True)
+    with progress_bar(None, "reading") as bar:
+        yield bar.set_description_str
 
 
 def _cmd_info_recording(args: argparse.Namespace) -> int:
@@ -60,13 +69,9 @@ def _cmd_info_recording(args: argparse.Namespace) -> int:
 
     from evaluation.ingest import IngestWarning, describe_recording
 
-    progress = _progress_line()
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, _reading_bar(args) as progress:
         warnings.simplefilter("always", IngestWarning)
-        try:
-            d = describe_recording(args.dataset, progress=progress)
-        finally:
-            _end_progress(progress)
+        d = describe_recording(args.dataset, progress=progress)
     if args.json:
         print(json.dumps(d, indent=2))
     else:
@@ -191,6 +196,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         workers=args.workers,
         video=video,
         overwrite=args.force,
+        progress=_wants_progress(args),
     )
     elapsed = time.perf_counter() - t0
     task = ds.where(kind="task")
@@ -306,14 +312,11 @@ def _cmd_import(args: argparse.Namespace) -> int:
         clock=args.clock, max_gap_ms=args.max_gap_ms, smooth=args.smooth, dictionary=args.dictionary,
         object_id=args.object_id, reference_id=args.reference_id, calibration=args.calibration,
     )  # fmt: skip
-    progress = _progress_line()
-    with warnings.catch_warnings(record=True) as caught:  # said below, one line each, once it worked
+    # the warnings are said below, one line each, once it worked
+    with warnings.catch_warnings(record=True) as caught, _reading_bar(args) as progress:
         warnings.simplefilter("always", IngestWarning)
         warnings.simplefilter("always", DatasetWarning)
-        try:
-            session = import_recording(args.source, opts, progress=progress)
-        finally:
-            _end_progress(progress)
+        session = import_recording(args.source, opts, progress=progress)
     if out.suffix.lower() == ".csv":
         session.to_csv(out, comments=[f"{PROG} import {Path(args.source).name}"])
     else:
@@ -680,7 +683,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         _check_out(args.export, args.force)
     ds = load_dataset(args.dataset)
     test = load_dataset(args.test) if args.test is not None else None
-    progress = not args.quiet and sys.stderr.isatty()
+    progress = _wants_progress(args)
     fp = _fingerprint(
         "evaluate", config, dataset=str(args.dataset.resolve()), test=None if test is None else str(args.test.resolve())
     )
@@ -714,7 +717,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _check_out(args.out, args.force)
     if args.export is not None:  # before the run, not after minutes of fitting
         _check_out(args.export, args.force)
-    progress = not args.quiet and sys.stderr.isatty()
+    progress = _wants_progress(args)
     world = file.world if file is not None and file.world is not None else _world_for(config.preset)
     fp = _fingerprint("run", config, world=json.loads(json.dumps(config_to_dict(world))))
     ex = _executor(args)  # a cluster that cannot be reached is said before anything is written
@@ -770,9 +773,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     seeds = _seed_list(args.seeds, "--seeds")
     presets = tuple(dict.fromkeys(p.strip() for p in args.presets.split(",") if p.strip()))
-    bad = [p for p in presets if p not in ("quick", "standard", "paper")]
+    bad = [p for p in presets if p not in PRESET_NAMES]
     if not presets or bad:
-        raise CLIError(f"--presets: needs quick, standard and/or paper, got {args.presets!r}")
+        raise CLIError(f"--presets: needs one or more of {', '.join(PRESET_NAMES)}, got {args.presets!r}")
     if args.datasets and args.world_seeds:
         raise CLIError("--world-seeds: only without --datasets (it chooses the simulated worlds)")
     file = _config_file(args)
@@ -833,7 +836,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                 for preset in presets:
                     world = file.world if file is not None and file.world is not None else _world_for(preset)
                     say(f"simulating {label} ({world.name}) for {preset}")
-                    datasets[(label, preset)] = simulate_dataset(world, seed=int(label[len("world"):]))
+                    datasets[(label, preset)] = simulate_dataset(
+                        world, seed=int(label[len("world"):]), progress=_wants_progress(args)
+                    )
         args.out.mkdir(parents=True, exist_ok=True)
         stamp.write_text(json.dumps(plan, indent=1) + "\n", encoding="utf-8")
         progress = None if args.quiet else say
@@ -868,7 +873,7 @@ def _add_run_options(p: argparse.ArgumentParser, out_default: str, sweep: bool =
     p.add_argument("--out", type=Path, default=Path(out_default), help=f"report folder (default {out_default})")
     if not sweep:
         p.add_argument(
-            "--preset", choices=["quick", "standard", "paper"], default=None,
+            "--preset", choices=PRESET_NAMES, default=None,
             help="training budget: quick (< 1 min), standard (default, < 5 min), paper (Table 1, slow)",
         )
         p.add_argument("--seed", type=int, default=None, help="seed of every random choice (default 0)")
@@ -909,7 +914,7 @@ def _add_run_options(p: argparse.ArgumentParser, out_default: str, sweep: bool =
     )
     _add_executor_options(p)
     p.add_argument("--force", action="store_true", help="replace a non-empty --out")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--quiet", action="store_true", help="no progress lines or bars")
 
 
 def _add_executor_options(p: argparse.ArgumentParser) -> None:
@@ -1049,6 +1054,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="dataset folder (with dataset.json), a .npz/.csv session, a ROS 1/2 bag or a folder of CSV logs",
     )
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    info.add_argument("--quiet", action="store_true", help="no progress bar while a recording is read")
     info.set_defaults(func=_cmd_info)
 
     fk = sub.add_parser("fk", help="fingertip positions of the Allegro hand for one joint vector")
@@ -1091,12 +1097,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument("--workers", type=int, help="worker processes (default: the cores available)")
     sim.add_argument(
-        "--figures", type=Path, metavar="DIR", help="also draw the README figures into DIR"
+        "--figures", type=Path, metavar="DIR", help="also draw the figures of docs/synthetic-world.md into DIR"
     )
     sim.add_argument(
         "--config", type=Path, metavar="FILE.toml", help="a configuration file; its [world] table sets the world"
     )
     sim.add_argument("--force", action="store_true", help="replace OUT if it exists")
+    sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(func=_cmd_simulate)
 
     ev = sub.add_parser(
@@ -1157,6 +1164,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_marker_options(imp)
     imp.add_argument("--force", action="store_true", help="replace --out if it exists")
+    imp.add_argument("--quiet", action="store_true", help="no progress bar")
     imp.set_defaults(func=_cmd_import)
 
     rs = sub.add_parser(

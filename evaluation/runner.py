@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from estimators.interface import Series
 from evaluation import metrics
 from evaluation.dataset import Dataset, Session
+from evaluation.presets import PRESET_NAMES
 from evaluation.registry import Family, ModelSpec, default_specs
 from evaluation.scoring import aligned_targets, scored_mask
 from evaluation.splits import Split, SplitMode, rolling_origin_splits, split_sessions, train_val_split
@@ -52,8 +53,6 @@ __all__ = [
 
 #: Version of the ``results.json`` layout.
 RESULTS_VERSION = "1"
-
-_PRESETS = ("quick", "standard", "paper")
 
 
 @dataclass(frozen=True)
@@ -120,8 +119,8 @@ class RunConfig:
     fit_objective: str = "likelihood"
 
     def __post_init__(self) -> None:
-        if self.preset not in _PRESETS:
-            raise ValueError(f"preset {self.preset!r} is not one of {', '.join(_PRESETS)}")
+        if self.preset not in PRESET_NAMES:
+            raise ValueError(f"preset {self.preset!r} is not one of {', '.join(PRESET_NAMES)}")
         la = tuple(int(m) for m in self.lookaheads)
         if not la or any(m < 1 for m in la):
             raise ValueError(f"lookaheads must be integers >= 1, got {self.lookaheads}")
@@ -222,7 +221,7 @@ class Results:
         return sorted(rows, key=lambda r: r["mse"])
 
 
-#: Fields of a row, in CSV column order (DESIGN.md, "Results format").
+#: Fields of a row, in CSV column order (docs/architecture.md, "Results format").
 ROW_FIELDS = (
     "model", "stream", "family", "object", "lookahead", "mse", "mae", "mse_norm", "mae_norm",
     "rmse_deg", "n", "skill", "mse_lo", "mse_hi", "coverage95", "fit_s", "step_us_p50",

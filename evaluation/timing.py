@@ -8,6 +8,7 @@ scoring, never during it, so timing cannot change a score.
 
 from __future__ import annotations
 
+import importlib
 import os
 import platform
 import time
@@ -19,7 +20,7 @@ import numpy as np
 
 from estimators.interface import Predictor, Series
 
-__all__ = ["StepTiming", "machine_info", "one_thread", "time_predictor"]
+__all__ = ["StepTiming", "cpu_name", "machine_info", "one_thread", "time_predictor"]
 
 
 @dataclass(frozen=True)
@@ -47,23 +48,34 @@ def cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
-def machine_info() -> dict[str, object]:
-    """Facts about the machine a timing was taken on."""
-    import numpy
+def machine_info(packages: Sequence[str] = ("torch",)) -> dict[str, object]:
+    """Facts about the machine a timing was taken on (a results file's ``machine``, the
+    benchmarks' first line).
 
+    Parameters
+    ----------
+    packages : sequence of str
+        Packages whose versions are recorded after numpy's (imported to read ``__version__``;
+        one that cannot be imported is left out). Default: torch, which the networks run on.
+
+    Returns
+    -------
+    dict
+        ``cpu`` (its model name), ``cores`` (logical), ``python``, ``numpy``, ``platform``, then
+        one key per package.
+    """
     info: dict[str, object] = {
         "cpu": cpu_name(),
         "cores": os.cpu_count(),
         "python": platform.python_version(),
-        "numpy": numpy.__version__,
+        "numpy": np.__version__,
         "platform": platform.platform(),
     }
-    try:
-        import torch
-
-        info["torch"] = torch.__version__
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
+    for name in packages:
+        try:
+            info[name] = importlib.import_module(name).__version__
+        except ImportError:  # pragma: no cover - every package named is a dependency
+            pass
     return info
 
 

@@ -11,10 +11,8 @@ fix the architecture: they are what a checkpoint stores and compares.
 
 from __future__ import annotations
 
-import enum
 import math
 from collections.abc import Mapping
-from dataclasses import fields, is_dataclass
 from typing import Any, ClassVar
 
 import torch
@@ -33,8 +31,6 @@ except ImportError:  # pragma: no cover - Python 3.10
 
 __all__ = [
     "NetworkModel",
-    "config_from_dict",
-    "config_to_dict",
     "glorot_uniform_",
     "registered_architectures",
 ]
@@ -54,40 +50,6 @@ def init_linear_(layer: nn.Linear, generator: torch.Generator | None) -> None:
     if layer.bias is not None:
         with torch.no_grad():
             layer.bias.zero_()
-
-
-def config_to_dict(cfg: Any) -> dict[str, Any]:
-    """A frozen config dataclass as JSON-able values (enums → values, tuples → lists)."""
-
-    def conv(v: Any) -> Any:
-        if isinstance(v, enum.Enum):
-            return v.value
-        if is_dataclass(v) and not isinstance(v, type):
-            return config_to_dict(v)
-        if isinstance(v, (tuple, list)):
-            return [conv(a) for a in v]
-        return v
-
-    return {f.name: conv(getattr(cfg, f.name)) for f in fields(cfg)}
-
-
-def config_from_dict(cls: type, d: Mapping[str, Any]) -> Any:
-    """Rebuild a config dataclass from :func:`config_to_dict`'s output.
-
-    The class's ``__post_init__`` turns values back into enums and tuples.
-
-    Raises
-    ------
-    ValueError
-        If ``d`` holds a field the class does not have (a config of another version).
-    """
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(d) - names)
-    if unknown:
-        raise ValueError(
-            f"{cls.__name__} has no field(s) {unknown}; its fields are {sorted(names)}"
-        )
-    return cls(**dict(d))
 
 
 class NetworkModel:

@@ -63,7 +63,7 @@ Missing observations (NaN) in the input: each missing frame takes the last finit
 before it (forward fill); frames before the session's first finite observation (and before the
 session's start, while fewer than r frames have been seen) take that first finite
 observation — it is in the window already, so nothing from the future is used. Until a first
-finite observation arrives the prediction is NaN (these frames are never scored, DESIGN.md).
+finite observation arrives the prediction is NaN (these frames are never scored, docs/architecture.md).
 """
 
 from __future__ import annotations
@@ -82,7 +82,8 @@ from numpy.typing import ArrayLike, NDArray
 from torch import nn
 
 from estimators.interface import BasePredictor, Series
-from models.base import NetworkModel, config_from_dict, config_to_dict, glorot_uniform_, init_linear_
+from estimators.saving import config_from_dict, config_to_dict
+from models.base import NetworkModel, glorot_uniform_, init_linear_
 from models.inference import EncoderPlan, PlannedModule
 from models.pipeline import sliding_windows
 from models.presets import ModelKind

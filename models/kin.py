@@ -21,7 +21,8 @@ import torch.nn.functional as F
 from numpy.typing import ArrayLike, NDArray
 from torch import nn
 
-from models.base import NetworkModel, config_from_dict, config_to_dict, init_linear_
+from estimators.saving import config_from_dict, config_to_dict
+from models.base import NetworkModel, init_linear_
 from models.inference import PlannedModule, dense_plan, scaled_plan
 from models.presets import ModelKind
 from models.training import ScalingMode, TrainConfig, TrainData

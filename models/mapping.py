@@ -25,7 +25,7 @@ Rivals, evaluated on the same held-out pairs by :func:`compare_mappings`:
     (``kinematics.dexmo_layout_problem``); on another glove it is skipped with the reason.
 
 Pairs are frames where both the glove and the Allegro have a reading: a frame where either is a
-row of NaN (an imported recording's dropout, DESIGN.md "Dataset format") is dropped from fitting
+row of NaN (an imported recording's dropout, docs/architecture.md "Dataset format") is dropped from fitting
 and scoring, and counted (``MappingComparison.dropped``).
 
 The paper reports an RMSE of 0.0873–0.0933 rad over all joints for its network.
@@ -44,7 +44,8 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 from torch import nn
 
-from models.base import NetworkModel, config_from_dict, config_to_dict, init_linear_
+from estimators.saving import config_from_dict, config_to_dict
+from models.base import NetworkModel, init_linear_
 from models.inference import PlannedModule, dense_plan, scaled_plan
 from models.pipeline import MinMaxScaler
 from models.presets import ModelKind, Preset, preset_config

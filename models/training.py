@@ -43,19 +43,20 @@ import copy
 import enum
 import logging
 import math
-import sys
 import time
 import warnings
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field
-from typing import Any, TextIO
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from estimators.saving import config_from_dict, config_to_dict
 from models.pipeline import MinMaxScaler
+from models.progress import progress_bar
 from models.resume import (
     ResumeError,
     TrainingInterrupted,
@@ -65,6 +66,9 @@ from models.resume import (
     next_state,
     save_state,
 )
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 __all__ = [
     "Device",
@@ -154,7 +158,7 @@ class TrainConfig:
     threads: int | None = None  # torch intra-op threads while training; None = 1 (these networks
     #   are small: a second thread gained nothing on 2 cores, and beside any other busy process
     #   it made training 3-5x slower), restored afterwards
-    progress: bool = True  # a progress bar on stderr, only when stderr is a terminal
+    progress: bool = True  # a progress bar on stderr (models.progress), only when stderr is a terminal
     eval_batch_size: int = 4096  # batch of the validation passes (memory only, same result)
     max_steps: int | None = None  # step mode: the budget of optimiser steps; None = epoch mode
     min_steps: int = 0  # step mode: early stopping waits at least this many steps, so that a
@@ -247,15 +251,14 @@ class TrainConfig:
         return int(self.eval_every) if self.eval_every is not None else max(1, self.max_steps // 20)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able form (enums as their values)."""
-        d = asdict(self)
-        d["device"] = self.device.value
-        d["lr_schedule"] = self.lr_schedule.value
-        return d
+        """JSON-able form (enums as their values; ``estimators.saving.config_to_dict``)."""
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        return cls(**d)
+        """The config ``to_dict`` wrote (``estimators.saving.config_from_dict``: a key that is not
+        a field is a ``ValueError``)."""
+        return config_from_dict(cls, d)
 
 
 #: OneCycleLR's defaults (torch.optim.lr_scheduler), which ``LRSchedule.ONECYCLE`` follows.
@@ -470,31 +473,13 @@ class TrainResult:
         }
 
 
-class _ProgressBar:
-    """A one-line bar on a terminal (nothing when the stream is not a TTY or when disabled)."""
-
-    def __init__(self, total: int, enabled: bool, label: str, stream: TextIO | None = None):
-        self.stream = stream or sys.stderr
-        self.total = total
-        self.label = label
-        self.enabled = bool(enabled) and bool(getattr(self.stream, "isatty", lambda: False)())
-
-    def update(self, epoch: int, train_loss: float, val_loss: float | None) -> None:
-        if not self.enabled:
-            return
-        width = 24
-        done = int(width * epoch / self.total)
-        val = f" val {val_loss:.3g}" if val_loss is not None else ""
-        self.stream.write(
-            f"\r{self.label} [{'#' * done}{'.' * (width - done)}] {epoch}/{self.total}"
-            f" loss {train_loss:.3g}{val}  "
-        )
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
+def _report_progress(bar: tqdm, done: int, train_loss: float, val_loss: float | None) -> None:
+    """Move ``bar`` to ``done`` epochs (steps in step mode) with the latest losses; called after
+    every validation check, whether the bar is drawn or not. It reads the losses and draws
+    nothing from any random generator, so the training is the same with and without a bar."""
+    val = f" val {val_loss:.3g}" if val_loss is not None else ""
+    bar.set_postfix_str(f"loss {train_loss:.3g}{val}", refresh=False)
+    bar.update(done - bar.n)
 
 
 def _device(cfg: TrainConfig) -> torch.device:
@@ -666,7 +651,7 @@ def train(
     old_threads = torch.get_num_threads()
     fork_devices = [device.index or 0] if device.type == "cuda" else []
     total_units = int(cfg.max_steps if step_mode else cfg.epochs)  # type: ignore[arg-type]
-    bar = _ProgressBar(total_units, cfg.progress, label)
+    bar = None  # made once the start is known (a resumed training starts part way)
     train_loss: list[float] = []
     val_loss: list[float] = []
     check_steps: list[int] = []
@@ -706,6 +691,9 @@ def train(
                 if step_mode:
                     check_steps, best_step, steps = list(lp["check_steps"]), int(lp["best_step"]), start
                 log.info("%s: resumed from %s after %s %d", label, state_stem, "step" if step_mode else "epoch", start)
+            bar = progress_bar(
+                total_units, label, enabled=cfg.progress, unit="step" if step_mode else "epoch", initial=start
+            )
 
             def save(loop: dict[str, Any], extra: dict[str, torch.Tensor] | None = None) -> None:
                 assert state_stem is not None
@@ -747,7 +735,7 @@ def train(
                                 best_state = copy.deepcopy(model.state_dict())
                         else:
                             wait += 1
-                    bar.update(epoch + 1, train_loss[-1], v)
+                    _report_progress(bar, epoch + 1, train_loss[-1], v)
                     if early and wait >= cfg.patience:
                         stopped = True
                     if state_stem is not None:
@@ -820,7 +808,7 @@ def train(
                                     best_state = copy.deepcopy(model.state_dict())
                             else:
                                 wait += 1
-                    bar.update(steps, train_loss[-1], v)
+                    _report_progress(bar, steps, train_loss[-1], v)
                     if early and wait >= cfg.patience and steps >= cfg.min_steps:
                         stopped = True
                     if state_stem is not None:
@@ -845,7 +833,8 @@ def train(
         ) from None
     finally:
         torch.set_num_threads(old_threads)
-        bar.close()
+        if bar is not None:
+            bar.close()
     restored = False
     if cfg.restore_best and best_state is not None:
         if best_epoch != len(train_loss) - 1:  # the last check was not the best

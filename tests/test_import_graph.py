@@ -1,8 +1,13 @@
-"""The packages' imports run one way: no module of ``models`` imports, directly or through
+"""The packages' imports run one way: no module of a package imports, directly or through
 others, a module that imports it — counting every import statement (at module level, inside a
 function, under ``TYPE_CHECKING``), since a lazy import closes a loop all the same. Two threads
 importing modules of a loop can deadlock (a Dask worker did: ``_DeadlockError`` on
 ``models.resume``); a loop also means no module of it can be read or tested alone.
+
+Subpackages (``evaluation.synthetic``, ``evaluation.ingest``) are read too. A package's
+``__init__`` is a module like the others: an import of a name it defines (``from estimators
+import Backend``) is an edge to it, while importing a submodule (``from estimators import
+saving``) is an edge to that submodule only.
 """
 
 from __future__ import annotations
@@ -15,19 +20,37 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _edges(package: str) -> dict[str, set[str]]:
+def _modules(package: str, root: Path) -> dict[str, Path]:
+    """Dotted module name → file, for every module of ``package`` and of its subpackages."""
+    out = {}
+    for f in sorted((root / package).rglob("*.py")):
+        parts = f.relative_to(root).with_suffix("").parts
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = f
+    return out
+
+
+def _edges(package: str, root: Path = ROOT) -> dict[str, set[str]]:
     """Module → the modules of the same package its import statements name."""
+    modules = _modules(package, root)
     edges: dict[str, set[str]] = {}
-    for f in sorted((ROOT / package).glob("*.py")):
+    for name, f in modules.items():
+        here = name if f.name == "__init__.py" else name.rpartition(".")[0]  # its package
         deps: set[str] = set()
         for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
-            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-                parts = node.module.split(".")
-                if parts[0] == package:
-                    deps |= {parts[1]} if len(parts) > 1 else {a.name for a in node.names}
+            if isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:  # relative: from this module's package, level - 1 packages up
+                    up = here.rsplit(".", node.level - 1)[0]
+                    base = f"{up}.{base}" if base else up
+                for a in node.names:  # a submodule, or a name the module (or __init__) defines
+                    deps.add(f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base)
             elif isinstance(node, ast.Import):
-                deps |= {a.name.split(".")[1] for a in node.names if a.name.startswith(f"{package}.")}
-        edges[f.stem] = deps - {f.stem}
+                for a in node.names:  # import pkg.sub.mod: the deepest of them that is a module
+                    target = a.name
+                    while target and target not in modules:
+                        target = target.rpartition(".")[0]
+                    deps.add(target)
+        edges[name] = (deps & set(modules)) - {name}
     return edges
 
 
@@ -56,11 +79,25 @@ def test_the_cycle_finder_finds_a_lazy_loop() -> None:
     assert _cycle({"a": {"b"}, "b": set(), "c": {"a", "b"}}) is None
 
 
-# (estimators still has one: _common's save/load reach _filter_file lazily, which imports every
-# filter class, each importing _common; a registry of filter classes would break it)
-@pytest.mark.parametrize("package", ["models", "kinematics"])
+def test_the_edges_name_submodules_and_names_from_a_front_door(tmp_path: Path) -> None:
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("from pkg.a import A\n")
+    (pkg / "a.py").write_text("A = 1\ndef f():\n    from pkg import b\n")
+    (pkg / "b.py").write_text("from pkg import A\nimport pkg.sub.c\n")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "sub" / "c.py").write_text("from .. import a\nfrom . import d\n")
+    (pkg / "sub" / "d.py").write_text("")
+    edges = _edges("pkg", tmp_path)
+    assert edges["pkg"] == {"pkg.a"}
+    assert edges["pkg.a"] == {"pkg.b"}  # a lazy import counts
+    assert edges["pkg.b"] == {"pkg", "pkg.sub.c"}  # A comes from the front door
+    assert edges["pkg.sub.c"] == {"pkg.a", "pkg.sub.d"}  # relative imports resolved
+    assert _cycle(edges) == ["pkg", "pkg.a", "pkg.b", "pkg"]
+
+
+@pytest.mark.parametrize("package", ["kinematics", "estimators", "models", "evaluation"])
 def test_a_package_has_no_import_loop(package: str) -> None:
     edges = _edges(package)
-    edges.pop("__init__", None)  # the package's front door imports its modules, none imports it
-    assert edges, f"no modules read in {package}"
+    assert len(edges) > 3, f"no modules read in {package}"
     assert _cycle(edges) is None, f"{package}: import loop {' -> '.join(_cycle(edges) or [])}"

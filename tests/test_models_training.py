@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import json
 from dataclasses import replace
 
@@ -29,7 +28,7 @@ from models import (
 )
 from models.checkpoint import FORMAT, checkpoint_paths
 from models.kin import KinMLP
-from models.training import ADAM_EPS, ScalingMode, _ProgressBar
+from models.training import ADAM_EPS, ScalingMode
 
 torch.set_num_threads(1)
 
@@ -181,24 +180,6 @@ def test_threads_are_restored_and_cuda_is_refused_clearly():
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="cuda"):
             KinRegressor(KinConfig((4,)), replace(FAST, device="cuda")).fit(q, psi)
-
-
-def test_progress_bar_only_on_a_terminal():
-    class Tty(io.StringIO):
-        def isatty(self):
-            return True
-
-    quiet, tty = io.StringIO(), Tty()
-    for stream in (quiet, tty):
-        bar = _ProgressBar(10, True, "x", stream)
-        bar.update(1, 0.5, 0.4)
-        bar.close()
-    assert quiet.getvalue() == ""
-    assert "1/10" in tty.getvalue()
-    off = Tty()
-    bar = _ProgressBar(10, False, "x", off)
-    bar.update(1, 0.5, None)
-    assert off.getvalue() == ""
 
 
 def test_train_data_refuses_nan_and_mismatched_shapes():

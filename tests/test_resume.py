@@ -46,14 +46,14 @@ def _weights(net: nn.Module) -> dict[str, np.ndarray]:
 
 def _interrupt_at(monkeypatch, epoch: int) -> None:
     """Ctrl-C arrives while the progress bar shows ``epoch`` (before that epoch's state is saved)."""
-    orig = training._ProgressBar.update
+    orig = training._report_progress
 
-    def update(self, e, *a):
-        orig(self, e, *a)
+    def report(bar, e, *a):
+        orig(bar, e, *a)
         if e == epoch:
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(training._ProgressBar, "update", update)
+    monkeypatch.setattr(training, "_report_progress", report)
 
 
 def test_resumed_training_equals_an_uninterrupted_one(tmp_path: Path, monkeypatch) -> None:
@@ -142,7 +142,7 @@ def test_a_finished_state_is_not_trained_again(tmp_path: Path, monkeypatch) -> N
     with checkpointing(tmp_path):
         train(net_a, _data(), CFG, label="net")
     calls = []
-    monkeypatch.setattr(training._ProgressBar, "update", lambda self, *a: calls.append(a))
+    monkeypatch.setattr(training, "_report_progress", lambda bar, *a: calls.append(a))
     net_b = _net()
     with checkpointing(tmp_path, resume=True):
         res = train(net_b, _data(), CFG, label="net")
@@ -200,13 +200,13 @@ import os, signal, sys
 signal.signal(signal.SIGINT, signal.default_int_handler)
 import models.training as t
 n = {"updates": 0}
-orig = t._ProgressBar.update
-def update(self, e, *a):
-    orig(self, e, *a)
+orig = t._report_progress
+def report(bar, e, *a):
+    orig(bar, e, *a)
     n["updates"] += 1
     if n["updates"] == int(os.environ["INTERRUPT_AT"]):
         os.kill(os.getpid(), signal.SIGINT)  # the signal Ctrl-C sends
-t._ProgressBar.update = update
+t._report_progress = report
 from evaluation.cli import main
 sys.exit(main(sys.argv[1:]))
 """

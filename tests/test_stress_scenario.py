@@ -98,7 +98,7 @@ def test_the_default_world_is_unchanged() -> None:
 def test_the_command_writes_the_stress_world_and_says_so(stress_dir: Path, stress) -> None:
     manifest = json.loads((stress_dir / "dataset.json").read_text())
     assert manifest["name"] == "stress-quick" and manifest["fps"] == 60.0
-    config = config_from_dict(manifest["meta"]["config"])
+    config = config_from_dict(WorldConfig, manifest["meta"]["config"])
     assert config == WorldConfig.scenario("stress").quick()
     assert config.camera.marker_error_fraction == 0.15 and config.camera.dropout_fraction == 0.10
     task = stress.where(kind="task")
@@ -128,7 +128,7 @@ def test_a_scenario_and_a_world_table_are_not_both_taken(
 
 def test_scenarios_round_trip_and_bad_settings_are_refused() -> None:
     stress = WorldConfig.scenario("stress")
-    assert config_from_dict(json.loads(json.dumps(config_to_dict(stress)))) == stress
+    assert config_from_dict(WorldConfig, json.loads(json.dumps(config_to_dict(stress)))) == stress
     with pytest.raises(ValueError, match="default, stress"):
         WorldConfig.scenario("calm")
     for bad in (

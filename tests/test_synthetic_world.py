@@ -100,7 +100,7 @@ def test_the_dataset_has_the_promised_shape_and_facts(quick, quick_dir: Path) ->
     manifest = json.loads((quick_dir / "dataset.json").read_text())
     assert manifest["meta"]["generator"] == GENERATOR and manifest["meta"]["seed"] == 7
     # the config in dataset.json is the whole world, and makes it again
-    assert config_from_dict(manifest["meta"]["config"]) == WorldConfig().quick()
+    assert config_from_dict(WorldConfig, manifest["meta"]["config"]) == WorldConfig().quick()
     task, mapping = quick.where(kind="task"), quick.where(kind="mapping")
     assert len(task) == 6 and len(mapping) == 1
     assert sorted({s.object for s in task}) == ["cuboid", "cylinder", "sphere"]
@@ -259,6 +259,6 @@ def test_quick_config_round_trips_through_json() -> None:
     cfg = WorldConfig().quick()
     from evaluation.synthetic import config_to_dict
 
-    assert config_from_dict(json.loads(json.dumps(config_to_dict(cfg)))) == cfg
+    assert config_from_dict(WorldConfig, json.loads(json.dumps(config_to_dict(cfg)))) == cfg
     with pytest.raises(ValueError, match="unknown field"):
-        config_from_dict({**config_to_dict(cfg), "colour": "blue"})
+        config_from_dict(WorldConfig, {**config_to_dict(cfg), "colour": "blue"})

@@ -61,17 +61,20 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field, fields, is_dataclass, replace
-from typing import Any
+from dataclasses import dataclass, field, replace
+
+# a world config as JSON values and back, as every config of the project: ``config_from_dict(
+# WorldConfig, d)`` reads what ``config_to_dict`` wrote into a dataset's ``dataset.json``
+from estimators.saving import config_from_dict, config_to_dict
 
 __all__ = [
     "DEFAULT_OBJECTS",
     "DEFAULT_STYLES",
     "STRESS_STYLE",
     "CameraConfig",
+    "CorrespondenceConfig",
     "GloveConfig",
     "LinkConfig",
-    "MappingConfig",
     "ObjectConfig",
     "ObjectShape",
     "OperatorConfig",
@@ -391,7 +394,7 @@ class GloveConfig:
 
 # -- glove -> Allegro ----------------------------------------------------------------------------
 @dataclass(frozen=True)
-class MappingConfig:
+class CorrespondenceConfig:
     """The world's true glove → Allegro correspondence (the mapping a learned model must find).
 
     A nonlinear joint-space map, written per finger: abduction from the split reading, shrinking
@@ -799,7 +802,8 @@ class WorldConfig:
     objects: tuple[ObjectConfig, ...] = DEFAULT_OBJECTS
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     glove: GloveConfig = field(default_factory=GloveConfig)
-    mapping: MappingConfig = field(default_factory=MappingConfig)
+    # the true glove → Allegro correspondence (the key "mapping" of dataset.json, [world.mapping])
+    mapping: CorrespondenceConfig = field(default_factory=CorrespondenceConfig)
     link: LinkConfig = field(default_factory=LinkConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -899,56 +903,4 @@ def _stress_world() -> WorldConfig:
             dropout_burst_s=0.2,
             dropout_burst_max_s=0.5,
         ),
-    )
-
-
-def config_to_dict(config: Any) -> dict[str, Any]:
-    """A config dataclass as plain JSON types (Enums by value, tuples as lists)."""
-
-    def plain(v: Any) -> Any:
-        if isinstance(v, enum.Enum):
-            return v.value
-        if is_dataclass(v) and not isinstance(v, type):
-            return {f.name: plain(getattr(v, f.name)) for f in fields(v)}
-        if isinstance(v, (list, tuple)):
-            return [plain(x) for x in v]
-        if isinstance(v, dict):
-            return {str(k): plain(x) for k, x in v.items()}
-        return v
-
-    return plain(config)
-
-
-def config_from_dict(d: dict[str, Any]) -> WorldConfig:
-    """The ``WorldConfig`` that ``config_to_dict`` wrote (e.g. ``dataset.meta["config"]``)."""
-
-    def tup(v: Any) -> Any:
-        return tuple(tup(x) for x in v) if isinstance(v, list) else v
-
-    def build(cls: type, values: dict[str, Any], nested: dict[str, Any] | None = None) -> Any:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"{cls.__name__}: unknown field(s) {unknown}")
-        kw = {k: tup(v) for k, v in values.items()}
-        for k, fn in (nested or {}).items():
-            if k in values:
-                kw[k] = fn(values[k])
-        return cls(**kw)
-
-    d = dict(d)
-    return build(
-        WorldConfig,
-        d,
-        {
-            "objects": lambda v: tuple(build(ObjectConfig, o) for o in v),
-            "operator": lambda v: build(
-                OperatorConfig, v, {"styles": lambda s: tuple(build(StyleConfig, x) for x in s)}
-            ),
-            "glove": lambda v: build(GloveConfig, v),
-            "mapping": lambda v: build(MappingConfig, v),
-            "link": lambda v: build(LinkConfig, v),
-            "robot": lambda v: build(RobotConfig, v),
-            "camera": lambda v: build(CameraConfig, v),
-        },
     )

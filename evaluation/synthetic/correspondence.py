@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from evaluation.synthetic.config import MappingConfig
+from evaluation.synthetic.config import CorrespondenceConfig
 
 __all__ = ["GroundTruthMap", "softclip"]
 
@@ -61,12 +61,12 @@ class GroundTruthMap:
 
     Parameters
     ----------
-    config : MappingConfig
+    config : CorrespondenceConfig
     lower, upper : array_like, shape (16,)
         The Allegro joint limits (``AllegroHand.lower``/``upper``), rad.
     """
 
-    def __init__(self, config: MappingConfig, lower: ArrayLike, upper: ArrayLike) -> None:
+    def __init__(self, config: CorrespondenceConfig, lower: ArrayLike, upper: ArrayLike) -> None:
         self.config = config
         self.lower = np.asarray(lower, dtype=np.float64)
         self.upper = np.asarray(upper, dtype=np.float64)

@@ -465,32 +465,6 @@ def _run_in_worker(
     return _WORKER["world"].simulate(spec, seed, video, codec, report)
 
 
-class _Bar:
-    """A one-line progress bar on stderr (only drawn on a terminal)."""
-
-    def __init__(self, total: int, label: str) -> None:
-        self.total, self.done, self.label = max(total, 1), 0, label
-        self.t0 = time.perf_counter()
-        self._last = -1.0
-
-    def __call__(self, done: int, total: int) -> None:
-        self.done = done
-        now = time.perf_counter()
-        if done < total and now - self._last < 0.1:
-            return
-        self._last = now
-        frac = min(done / self.total, 1.0)
-        width = 30
-        fill = int(round(frac * width))
-        sys.stderr.write(
-            f"\r{self.label} [{'#' * fill}{'.' * (width - fill)}] {frac * 100:5.1f}%"
-            f"  {done}/{total} frames  {now - self.t0:5.1f} s"
-        )
-        if done >= total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-
 class WorkerStartError(RuntimeError):
     """The worker processes could not start (see the message for the usual cause)."""
 
@@ -531,8 +505,9 @@ def simulate_dataset(
     quick : bool
         Use ``config.quick()``: the small size for tests.
     progress : bool, callable or None
-        None: a bar on stderr when it is a terminal; True: always; False: never; a callable:
-        called as ``progress(frames_done, frames_total)``.
+        None or True: a bar on stderr (``models.progress``), drawn only when stderr is a
+        terminal; False: none; a callable: called as ``progress(frames_done, frames_total)``
+        instead of a bar.
     workers : int, optional
         Worker processes (default: the cores available, at most one per session). 1 runs in
         this process. The data do not depend on it. Workers are started with ``spawn``: a
@@ -571,16 +546,6 @@ def simulate_dataset(
     specs = session_specs(config)
     seeds = session_seeds(seed, specs)
     total = sum(s.frames for s in specs)
-    if progress is None:
-        progress = sys.stderr.isatty()
-    bar: Callable[[int, int], None] | None
-    if callable(progress):
-        bar = progress
-    elif progress:
-        bar = _Bar(total, "simulate")
-    else:
-        bar = None
-
     staging = None  # videos are written here, then moved into out/videos once it is saved
     if codec is not None:
         staging = Path(tempfile.mkdtemp(prefix=".videos.", dir=out_path.parent))
@@ -592,6 +557,21 @@ def simulate_dataset(
     codec_ = codec or VideoCodec.MJPG  # (used only where a video is written)
     t0 = time.perf_counter()
     done = 0
+    bar = None  # the bar drawn here; none for a callable, which shows what it likes
+    tick: Callable[[int, int], None] | None = None  # told (frames done, frames in all)
+    if callable(progress):
+        tick = progress
+    elif (progress is None or progress) and sys.stderr.isatty():
+        # the bar itself stays silent off a terminal; asked only on one, so that a simulation
+        # in a log or a test does not import models (and with it torch) for a bar never drawn
+        from models.progress import progress_bar
+
+        bar = progress_bar(total, "simulate", unit="frame")
+
+        def advance(done: int, _total: int) -> None:
+            bar.update(done - bar.n)
+
+        tick = advance
     try:
         if n_workers == 1:
             world = World(config)
@@ -599,8 +579,8 @@ def simulate_dataset(
             def report(k: int) -> None:
                 nonlocal done
                 done += k
-                if bar:
-                    bar(done, total)
+                if tick:
+                    tick(done, total)
 
             sessions = [
                 world.simulate(s, sd, v, codec_, report) for s, sd, v in zip(specs, seeds, videos)
@@ -609,7 +589,7 @@ def simulate_dataset(
             # spawn: a fresh interpreter per worker. fork would copy this process's threads'
             # state — OpenCV's thread pool among them — and can deadlock the workers
             ctx = mp.get_context("spawn")
-            queue = ctx.Queue() if bar else None
+            queue = ctx.Queue() if tick else None
             # longest sessions first, so that the last to finish are short
             order = sorted(range(len(specs)), key=lambda i: -specs[i].frames)
             results: dict[int, Session] = {}
@@ -627,7 +607,7 @@ def simulate_dataset(
                     if queue is not None:
                         while not queue.empty():
                             done += queue.get()
-                        bar(min(done, total), total)
+                        tick(min(done, total), total)
                     for fut in finished:
                         try:
                             results[futures[fut]] = fut.result()
@@ -639,8 +619,8 @@ def simulate_dataset(
                                 " script again), or pass workers=1"
                             ) from exc
             sessions = [results[i] for i in range(len(specs))]
-            if bar and done < total:  # the last reports may still be in the queue
-                bar(total, total)
+            if tick and done < total:  # the last reports may still be in the queue
+                tick(total, total)
         elapsed = time.perf_counter() - t0
         log.info(
             "simulated %d sessions (%d frames) in %.1f s with %d worker(s)",
@@ -670,5 +650,7 @@ def simulate_dataset(
             ds = load_dataset(out_path)
         return ds
     finally:
+        if bar is not None:
+            bar.close()
         if staging is not None:
             shutil.rmtree(staging, ignore_errors=True)
