@@ -22,6 +22,7 @@ import csv
 import io
 import json
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +31,7 @@ import numpy as np
 from evaluation._io import atomic_folder, refuse_non_empty
 from evaluation.runner import ROW_FIELDS, Results
 
-__all__ = ["PAPER_TABLE2", "jsonable", "verdict", "write_report"]
+__all__ = ["PAPER_TABLE2", "jsonable", "pareto_front", "verdict", "write_report"]
 
 #: The paper's Table 2: test MSE / MAE on min-max normalised ψ at m = 1.
 PAPER_TABLE2 = {
@@ -146,6 +147,402 @@ def verdict(results: Results) -> list[str]:
     return lines
 
 
+# -- accuracy against cost, error against lookahead ----------------------------------------------
+def pareto_front(points: Mapping[str, tuple[float, float]]) -> list[str]:
+    """The keys of the points that no other point dominates, cheapest first.
+
+    Parameters
+    ----------
+    points : mapping of str to (float, float)
+        ``key -> (cost, error)``: here a model's step latency p50 (µs) and its RMSE (deg).
+        Lower is better in both.
+
+    Returns
+    -------
+    list of str
+        The non-dominated keys by increasing cost (ties by key). A point dominates another when
+        it is no worse in both and strictly better in one: of two models equally fast, the less
+        accurate is dominated, and of two equally accurate, the slower. Two points equal in
+        both are kept together (neither is better). A point whose cost or error is not a finite
+        number (a model without timing) takes no part: it is neither on the front nor does it
+        push another off it.
+
+    Examples
+    --------
+    >>> pareto_front({"a": (1.0, 3.0), "b": (2.0, 1.0), "c": (3.0, 2.0)})
+    ['a', 'b']
+    """
+    finite = sorted(
+        ((c, e, k) for k, (c, e) in points.items() if math.isfinite(c) and math.isfinite(e)),
+        key=lambda p: (p[0], p[1], p[2]),
+    )
+    front: list[tuple[float, float, str]] = []
+    for c, e, k in finite:
+        # sorted by cost, then error: a point is kept if it is more accurate than every cheaper
+        # (or equally cheap, listed earlier) point, or if it ties exactly with the last one kept
+        if not front or e < front[-1][1] or (c, e) == front[-1][:2]:
+            front.append((c, e, k))
+    return [k for _, _, k in front]
+
+
+def _cost_lookaheads(results: Results) -> list[int]:
+    """The m the delay analysis needs (those that have rows); the smallest scored m otherwise."""
+    have = {r["lookahead"] for r in results.rows if r["object"] == "all"}
+    ms = sorted({int(e["lookahead"]) for e in results.delay.get("entries", []) if int(e["lookahead"]) in have})
+    return ms or sorted(have)[:1]
+
+
+def _finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def _rmse_deg(mse: Any) -> float:
+    """RMSE (deg) of an MSE (rad²); an interval's ends map through it too (it is monotone)."""
+    return math.degrees(math.sqrt(mse)) if _finite(mse) and mse >= 0 else math.nan
+
+
+def _cost_points(results: Results, m: int) -> tuple[list[dict[str, Any]], list[str], list[str]]:
+    """The points of the accuracy-against-cost panel at ``m``: one per model and stream, with
+    its step latency p50 (µs), RMSE and the RMSE's 95 % interval (deg); then the names left out
+    because they have no step timing, and those left out because they have no score."""
+    points, untimed, unscored = [], [], []
+    for r in results.table(m):
+        key = f"{r['model']}/{r['stream']}"
+        if not _finite(r.get("mse")):
+            unscored.append(key)
+            continue
+        if not (_finite(r.get("step_us_p50")) and r["step_us_p50"] > 0):
+            untimed.append(key)
+            continue
+        points.append(
+            {
+                "key": key,
+                "stream": r["stream"],
+                "family": r["family"],
+                "us": float(r["step_us_p50"]),
+                "rmse": _rmse_deg(r["mse"]),
+                "lo": _rmse_deg(r.get("mse_lo")),
+                "hi": _rmse_deg(r.get("mse_hi")),
+            }
+        )
+    return points, untimed, unscored
+
+
+def _delay_words(entry: dict[str, Any]) -> str:
+    """The delays of one entry of the delay analysis, as a phrase: "the 95.0 ms delay"."""
+    lo, hi = entry["delay_ms_min"], entry["delay_ms_max"]
+    if lo == hi:
+        return f"the {lo:.1f} ms delay"
+    return f"the {len(entry['delays_ms'])} delays of {lo:.1f}–{hi:.1f} ms"
+
+
+def _cost_panels(results: Results) -> list[dict[str, Any]]:
+    """What the accuracy-against-cost figure and its caption show, one entry per delay m."""
+    fps = results.dataset["fps"]
+    delays = {int(e["lookahead"]): _delay_words(e) for e in results.delay.get("entries", [])}
+    panels = []
+    for m in _cost_lookaheads(results):
+        points, missing, unscored = _cost_points(results, m)
+        front = pareto_front({p["key"]: (p["us"], p["rmse"]) for p in points})
+        by_key = {p["key"]: p for p in points}
+        panels.append(
+            {
+                "m": m,
+                "ms": m / fps * 1000,
+                "delay": delays.get(m),
+                "points": points,
+                "front": [by_key[k] for k in front],
+                "front_text": "; ".join(f"{k} ({by_key[k]['us']:.1f} µs, {by_key[k]['rmse']:.2f}°)" for k in front),
+                "missing": missing,
+                "unscored": unscored,
+            }
+        )
+    return panels
+
+
+def _stream_order(results: Results, rows: list[dict[str, Any]]) -> list[str]:
+    """The streams of ``rows``: the observation streams in the run's order, then the combined ones
+    (``both``, ``vis+fk``) in the order the rows first name them."""
+    seen = list(dict.fromkeys(r["stream"] for r in rows))
+    used = [s for s in results.streams.get("used", []) if s in seen]
+    return used + [s for s in seen if s not in used]
+
+
+def _lookahead_panels(results: Results) -> list[dict[str, Any]]:
+    """One panel per stream: each model's RMSE and its 95 % interval (deg) against m."""
+    rows = [r for r in results.rows if r["object"] == "all"]
+    panels = []
+    for stream in _stream_order(results, rows):
+        series = []
+        for model in sorted({r["model"] for r in rows if r["stream"] == stream}):
+            rs = sorted((r for r in rows if (r["model"], r["stream"]) == (model, stream)), key=lambda r: r["lookahead"])
+            series.append(
+                {
+                    "model": model,
+                    "family": rs[0]["family"],
+                    "m": [r["lookahead"] for r in rs],
+                    "rmse": [_rmse_deg(r["mse"]) for r in rs],
+                    "lo": [_rmse_deg(r.get("mse_lo")) for r in rs],
+                    "hi": [_rmse_deg(r.get("mse_hi")) for r in rs],
+                }
+            )
+        panels.append({"stream": stream, "series": series})
+    return panels
+
+
+def _cost_caption(panels: list[dict[str, Any]]) -> str:
+    """What the accuracy-against-cost figure shows, its Pareto front in words and who is missing."""
+    at = "; ".join(
+        f"m = {p['m']} ({p['ms']:.0f} ms ahead" + (f", the lookahead of {p['delay']})" if p["delay"] else ")")
+        for p in panels
+    )
+    s = (
+        f"Test RMSE at {at} against the median time of one step, one point per model and stream (a model"
+        " fed another stream is another predictor, with its own error and its own cost); the bar is the"
+        " RMSE's 95 % interval (the square root of the MSE's). Lower left is better. The black steps are"
+        " the Pareto front: the models that no other model beats in speed or accuracy without losing on"
+        " the other, so each buys its accuracy at the least cost."
+    )
+    for p in panels:
+        where = f" at m = {p['m']}" if len(panels) > 1 else ""
+        if p["front_text"]:
+            s += f" Front{where}, fastest first: {p['front_text']}."
+        if p["missing"]:
+            s += f" Not shown{where} (no step timing): {', '.join(p['missing'])}."
+        if p["unscored"]:
+            s += f" Not shown{where} (no score): {', '.join(p['unscored'])}."
+    return s
+
+
+#: How the error-against-lookahead figure is read.
+_LOOKAHEAD_CAPTION = (
+    "Test RMSE against the lookahead m, one panel per stream the models read (models with the same"
+    " input side by side), one colour per model in every panel; dashed: classical filters, solid:"
+    " learned models, each drawn at the m it was scored at; bands: 95 % intervals; dotted: the m of the"
+    " link delay. The RMSE axis is logarithmic and the same in every panel."
+)
+
+
+#: Marker of each family in the accuracy-against-cost figure.
+_FAMILY_MARKERS = {"classical": "o", "learned": "^"}
+
+
+def _label_front(fig: Any, ax: Any, front: list[dict[str, Any]]) -> None:
+    """Name each member of the Pareto front below and left of its point.
+
+    Below and left of the front's steps lies no point and no part of the steps (a point there
+    would dominate a member), so a label there hides no data, only perhaps an interval's bar;
+    a label that would overlap one placed before is pushed further down, and the axes are
+    widened until every label lies inside them.
+    """
+    from matplotlib.text import Text
+
+    texts = [
+        ax.annotate(
+            _tex(p["key"]),
+            (p["us"], p["rmse"]),
+            xytext=(-6, -6),
+            textcoords="offset points",
+            ha="right",
+            va="top",
+            fontsize=7.5,
+            bbox={"boxstyle": "square,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.85},
+            arrowprops={"arrowstyle": "-", "lw": 0.6, "color": "0.35", "shrinkA": 0, "shrinkB": 2},
+            zorder=5,
+        )
+        for p in front
+    ]
+
+    def extent(t: Any, renderer: Any) -> Any:  # the text's own box, without its leader line
+        return Text.get_window_extent(t, renderer)
+
+    for _ in range(5):  # widening the axes moves the points: place again until all fit
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        placed: list[Any] = []
+        for t in texts:
+            dy = 0.0
+            t.set_position((-6, -6))
+            bb = extent(t, renderer)
+            while any(bb.overlaps(q) for q in placed) and dy < 300:
+                dy += 2.0
+                t.set_position((-6, -6 - dy))
+                bb = extent(t, renderer)
+            placed.append(bb)
+        box = ax.get_window_extent(renderer)
+        out_x = max([0.0] + [box.x0 + 3 - b.x0 for b in placed])
+        out_y = max([0.0] + [box.y0 + 3 - b.y0 for b in placed])
+        if out_x <= 0 and out_y <= 0:
+            return
+        # lower the (log) limits by the share of the axes the labels stick out (at most 40 %)
+        for lim, setter, out, size in (
+            (ax.get_xlim(), ax.set_xlim, out_x, box.width),
+            (ax.get_ylim(), ax.set_ylim, out_y, box.height),
+        ):
+            f = min(0.4, out / size)
+            lo, hi = math.log10(lim[0]), math.log10(lim[1])
+            setter(10 ** (lo - f / (1 - f) * (hi - lo)), lim[1])
+
+
+def _plain_log_ticks(axis: Any) -> None:
+    """Ticks at 1, 2 and 5 of each decade, written as plain numbers (0.5, 2, 10, not 10⁰)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
+def _log_limits(values: list[float], low_room: float, high_room: float) -> tuple[float, float]:
+    """Log-axis limits around the positive ``values``, with room below and above (a share of
+    the decades they span, at least a third of a decade in all)."""
+    v = [x for x in values if _finite(x) and x > 0]
+    if not v:  # nothing a log axis can show (every RMSE 0): any decade will do
+        return 0.1, 10.0
+    lo, hi = math.log10(min(v)), math.log10(max(v))
+    span = max(hi - lo, 1 / 3)
+    return 10 ** (lo - low_room * span), 10 ** (hi + high_room * span)
+
+
+def _cost_figure(plt: Any, panels: list[dict[str, Any]], stream_order: list[str]) -> Any:
+    """RMSE (deg) against step latency p50 (µs, log), one point per model and stream, the RMSE's
+    interval as a bar, the Pareto front as steps with its members named; one panel per delay m."""
+    shown = {p["stream"] for panel in panels for p in panel["points"]}
+    streams = [s for s in stream_order if s in shown]
+    pts = [p for panel in panels for p in panel["points"]]
+    # room on the left of the fastest and below the most accurate for the front's labels
+    xlim = _log_limits([p["us"] for p in pts], 0.3, 0.12)
+    ylim = _log_limits([v for p in pts for v in (p["lo"], p["hi"], p["rmse"])], 0.12, 0.05)
+    colours = {s: plt.get_cmap("tab10")(i % 10) for i, s in enumerate(streams)}
+    fig, axes = plt.subplots(1, len(panels), figsize=(9.4 if len(panels) == 1 else 4.8 * len(panels), 4.6), sharey=True)
+    axes = np.atleast_1d(axes)
+    for ax, panel in zip(axes, panels):
+        on_front = {p["key"] for p in panel["front"]}
+        for p in panel["points"]:
+            front = p["key"] in on_front
+            yerr = [[max(0.0, p["rmse"] - p["lo"])], [max(0.0, p["hi"] - p["rmse"])]] if _finite(p["lo"]) else None
+            ax.errorbar(
+                [p["us"]],
+                [p["rmse"]],
+                yerr=yerr,
+                fmt=_FAMILY_MARKERS.get(p["family"], "s"),
+                ms=6 if front else 4.5,
+                color=colours[p["stream"]],
+                mec="k" if front else colours[p["stream"]],
+                mew=0.8,
+                elinewidth=0.8,
+                capsize=2,
+                alpha=1.0 if front else 0.55,
+                zorder=4 if front else 3,
+            )
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlim(xlim)
+        ax.set_ylim(ylim)
+        _plain_log_ticks(ax.xaxis)
+        _plain_log_ticks(ax.yaxis)
+        if panel["front"]:
+            xs = [p["us"] for p in panel["front"]]
+            ys = [p["rmse"] for p in panel["front"]]
+            # the best RMSE a latency budget buys: constant from one member to the next, on to
+            # the right edge after the most accurate one
+            ax.step(xs + [xlim[1]], ys + ys[-1:], where="post", color="k", lw=1.1, zorder=2)
+        title = f"m = {panel['m']} ({panel['ms']:.0f} ms ahead)"
+        if panel["delay"]:
+            title += f"\nthe lookahead of {panel['delay']}"
+        ax.set_title(_tex(title), fontsize=9)
+        ax.set_xlabel("step latency p50 (µs, log)")
+        ax.grid(True, which="both", alpha=0.25)
+    axes[0].set_ylabel("test RMSE (deg, log)")
+    handles = [
+        plt.Line2D([], [], ls="", marker="s", ms=7, color=colours[s], label=_tex(f"stream {s}")) for s in streams
+    ]
+    families = sorted({p["family"] for panel in panels for p in panel["points"]})
+    handles += [
+        plt.Line2D([], [], ls="", marker=_FAMILY_MARKERS.get(f, "s"), ms=6, mfc="none", color="k", label=_tex(f))
+        for f in families
+    ]
+    handles.append(plt.Line2D([], [], color="k", lw=1.1, marker="o", mfc="none", label="Pareto front"))
+    axes[-1].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
+    fig.tight_layout()
+    for ax, panel in zip(axes, panels):
+        _label_front(fig, ax, panel["front"])
+    return fig
+
+
+def _lookahead_figure(plt: Any, panels: list[dict[str, Any]], delay_m: list[int], fps: float) -> Any:
+    """RMSE (deg, log) against m, one panel per stream, intervals as bands; one colour per model
+    in every panel, one legend for all of them in a free cell of the grid or below it."""
+    models = sorted(
+        {(s["family"] != "classical", s["model"]) for panel in panels for s in panel["series"]}
+    )  # classical first, then learned, each by name
+    cmap = plt.get_cmap("tab20")
+    order = [*range(0, 20, 2), *range(1, 20, 2)]  # the ten strong colours, then their light ones
+    colours = {name: cmap(order[i % 20]) for i, (_, name) in enumerate(models)}
+    n = len(panels)
+    ncols = min(3, n)
+    nrows = math.ceil(n / ncols)
+    free = nrows * ncols - n  # cells of the grid left empty: the legend goes there
+    n_handles = len(models) + 3 + bool(delay_m)
+    below = 0.0 if free else 0.12 + 0.18 * math.ceil(n_handles / 5)  # inches under the grid for the legend
+    height = 2.7 * nrows + below
+    fig, axes = plt.subplots(nrows, ncols, figsize=(9.4, height), sharex=True, sharey=True, squeeze=False)
+    cells = list(axes.flat)
+    for ax, panel in zip(cells, panels):
+        for s in panel["series"]:
+            c = colours[s["model"]]
+            ls = "-" if s["family"] == "learned" else "--"
+            ax.plot(s["m"], s["rmse"], marker="o", ms=3, lw=1.2, ls=ls, color=c)
+            lo, hi = np.asarray(s["lo"], float), np.asarray(s["hi"], float)
+            ok = np.isfinite(lo) & np.isfinite(hi)
+            ax.fill_between(np.asarray(s["m"])[ok], lo[ok], hi[ok], color=c, alpha=0.13, lw=0)
+        for m in delay_m:
+            ax.axvline(m, color="0.3", ls=":", lw=1)
+        ax.set_title(_tex(f"stream {panel['stream']}"), fontsize=9)
+        ax.set_yscale("log")
+        _plain_log_ticks(ax.yaxis)
+        ax.grid(True, which="both", alpha=0.25)
+    ms = sorted({m for panel in panels for s in panel["series"] for m in s["m"]})
+    for i, ax in enumerate(cells[:n]):
+        ax.set_xticks(ms)
+        if i % ncols == 0:
+            ax.set_ylabel("test RMSE (deg)")
+        if i >= n - ncols:  # the lowest panel of its column
+            ax.set_xlabel(f"lookahead m (frames of {1000 / fps:.0f} ms)")
+            ax.xaxis.set_tick_params(labelbottom=True)
+    for ax in cells[n:]:
+        ax.axis("off")
+    handles = [plt.Line2D([], [], color=colours[name], lw=1.6, label=_tex(name)) for _, name in models]
+    handles += [
+        plt.Line2D([], [], color="0.3", ls="--", lw=1.2, label="classical"),
+        plt.Line2D([], [], color="0.3", ls="-", lw=1.2, label="learned"),
+        plt.Rectangle((0, 0), 1, 1, color="0.3", alpha=0.2, lw=0, label="95 % interval"),
+    ]
+    if delay_m:
+        handles.append(plt.Line2D([], [], color="0.3", ls=":", lw=1, label="the delay's m"))
+    if free:
+        fig.tight_layout()
+        # centred on the empty cells together, so that a wide legend never reaches a panel
+        boxes = [ax.get_position() for ax in cells[n:]]
+        x0, y0 = min(b.x0 for b in boxes), min(b.y0 for b in boxes)
+        x1, y1 = 1.0, max(b.y1 for b in boxes)  # on to the figure's edge: the legend is wide
+        ncol = free * (2 if n_handles > 9 else 1)
+        fig.legend(
+            handles=handles,
+            loc="center",
+            bbox_to_anchor=(x0, y0, x1 - x0, y1 - y0),
+            fontsize=8,
+            frameon=False,
+            ncol=ncol,
+            handlelength=1.8,
+            columnspacing=1.0,
+        )
+    else:
+        fig.tight_layout(rect=(0, below / height, 1, 1))
+        fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), fontsize=8, frameon=False, ncol=5)
+    return fig
+
+
 # -- figures -----------------------------------------------------------------------------------
 #: How the mode-probability panel names an IMM's motion models (``estimators.MotionModel``).
 _MODE_WORDS = {"hold": "hold", "cv": "move (CV)", "ca": "accelerate (CA)", "damped": "damped"}
@@ -160,34 +557,24 @@ def _figures(results: Results) -> dict[str, bytes]:
     plt.rcParams.update({"figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9})
     figs: dict[str, bytes] = {}
 
-    def save(name: str, fig: Any) -> None:
+    def save(name: str, fig: Any, tight: bool = True) -> None:
         buf = io.BytesIO()
-        fig.tight_layout()
+        if tight:  # the figures that place their own legends have laid themselves out
+            fig.tight_layout()
         fig.savefig(buf, format="png")
         plt.close(fig)
         figs[name] = buf.getvalue()
 
-    # MSE against lookahead, per model (the paper's ablation)
-    rows = [r for r in results.rows if r["object"] == "all"]
-    if rows:
-        fig, ax = plt.subplots(figsize=(7.5, 4.2))
-        keys = sorted({(r["model"], r["stream"]) for r in rows})
-        for model, stream in keys:
-            rs = sorted((r for r in rows if (r["model"], r["stream"]) == (model, stream)), key=lambda r: r["lookahead"])
-            ms = [r["lookahead"] for r in rs]
-            ax.plot(
-                ms,
-                [r["rmse_deg"] for r in rs],
-                marker="o",
-                ms=3,
-                ls="-" if rs[0]["family"] == "learned" else "--",
-                label=_tex(f"{model}/{stream}"),
-            )
-        ax.set_xlabel("lookahead m (frames)")
-        ax.set_ylabel("test RMSE (deg)")
-        ax.set_title("Error against lookahead")
-        ax.legend(fontsize=6, ncol=3)
-        save("error_vs_lookahead.png", fig)
+    # the two figures a reader looks at first: what each model's accuracy costs at the delay's
+    # m, and how its error grows with the lookahead, one panel per stream
+    cost = _cost_panels(results)
+    if any(p["points"] for p in cost):
+        streams = _stream_order(results, [r for r in results.rows if r["object"] == "all"])
+        save("accuracy_vs_cost.png", _cost_figure(plt, cost, streams), tight=False)
+    panels = _lookahead_panels(results)
+    if panels:
+        fig = _lookahead_figure(plt, panels, [p["m"] for p in cost], results.dataset["fps"])
+        save("error_vs_lookahead.png", fig, tight=False)
 
     # trajectories of the leading models and IMM mode probabilities
     # show the lookahead that compensates the link delay (else the smallest one)
@@ -332,6 +719,21 @@ def _warning_lines(results: Results) -> list[dict[str, str]]:
         {"code": str(w.get("code", "")), "subject": str(w.get("subject", "")), "message": str(w.get("message", ""))}
         for w in results.warnings
     ]
+
+
+def _warning_groups(warnings: list[dict[str, str]]) -> list[dict[str, Any]]:
+    """One line per warning code, in the order the codes first appear: how many, and about what.
+
+    A run on short data raises the same warning for many models; grouped, the list fits on the
+    first screen above the figures, and the sentences stay one click below it.
+    """
+    groups: dict[str, list[str]] = {}
+    for w in warnings:
+        subjects = groups.setdefault(w["code"], [])
+        if w["subject"] not in subjects:
+            subjects.append(w["subject"])
+    counts = {code: sum(w["code"] == code for w in warnings) for code in groups}
+    return [{"code": c, "count": counts[c], "subjects": ", ".join(s)} for c, s in groups.items()]
 
 
 def _fold_table(results: Results, top: int = 6) -> dict[str, Any] | None:
@@ -506,6 +908,10 @@ def _ordinal(k: int) -> str:
     return "th" if 10 <= k % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(k % 10, "th")
 
 
+#: The figures ``report.md`` shows under the verdict rather than in its closing list.
+_TOP_FIGURES = ("accuracy_vs_cost.png", "error_vs_lookahead.png")
+
+
 def _markdown(ctx: dict[str, Any]) -> str:
     """``report.md``: every value that is not fixed text goes through ``_md``."""
 
@@ -522,7 +928,13 @@ def _markdown(ctx: dict[str, Any]) -> str:
         L += _markdown_mapping(ctx)
         L += ["", "## Figures", ""] + [f"![{_md(n)}](figures/{n})" for n in ctx["figure_names"]]
         return "\n".join(L) + "\n"
+    if "accuracy_vs_cost.png" in ctx["figure_names"]:
+        L += ["", "## Accuracy against cost", "", "![accuracy against cost](figures/accuracy_vs_cost.png)", ""]
+        L += [_md(ctx["cost_caption"])]
     L += ["", "## Verdict", ""] + [f"- {_md(s)}" for s in ctx["verdict"]]
+    if "error_vs_lookahead.png" in ctx["figure_names"]:
+        L += ["", "## Error against lookahead", "", "![error against lookahead](figures/error_vs_lookahead.png)", ""]
+        L += [_md(ctx["lookahead_caption"])]
     L += [
         "",
         "## Paper's Table 2 beside ours (test MSE / MAE on min-max normalised ψ, m = 1)",
@@ -606,7 +1018,9 @@ def _markdown(ctx: dict[str, Any]) -> str:
         L += ["", "## Skipped", ""] + [
             f"- {_md(s['model'])} ({_md(s['stream'])}): {_md(s['reason'])}" for s in ctx["skipped"]
         ]
-    L += ["", "## Figures", ""] + [f"![{_md(n)}](figures/{n})" for n in ctx["figure_names"]]
+    rest = [n for n in ctx["figure_names"] if n not in _TOP_FIGURES]  # the top ones are shown above
+    if rest:
+        L += ["", "## Figures", ""] + [f"![{_md(n)}](figures/{n})" for n in rest]
     return "\n".join(L) + "\n"
 
 
@@ -679,9 +1093,12 @@ def _context(results: Results, figs: dict[str, bytes]) -> dict[str, Any]:
         "mapping_rows": _mapping_rows(results),
         "pca_line": _pca_line(results),
         "warnings": _warning_lines(results),
+        "warning_groups": _warning_groups(_warning_lines(results)),
         "sections": results.sections,
         "figures": {n: base64.b64encode(b).decode("ascii") for n, b in figs.items()},
         "figure_names": list(figs),
+        "cost_caption": _cost_caption(_cost_panels(results)) if results.rows else "",
+        "lookahead_caption": _LOOKAHEAD_CAPTION,
         "machine": results.machine,
     }
     if mapping_only:  # the ψ parts of the report are empty: nothing was predicted or scored
