@@ -1,6 +1,6 @@
 # The README's two commands: `make demo` (the main job) and `make test` (the whole suite).
 # Both create .venv on first use. torch is installed first, pinned to the CPU build 2.13.0 that
-# pip finds on this machine's disk; the project's own range then adds nothing (see README).
+# pip finds on this machine's disk; the project's own range then adds nothing (docs/install.md).
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -9,7 +9,7 @@ TORCH_SPEC ?= torch==2.13.0
 DEMO_OUT ?= demo-output
 PYTEST_ARGS ?=
 
-.PHONY: demo test lint bench clean venv
+.PHONY: demo test lint bench docs clean venv
 
 venv: $(STAMP)
 
@@ -34,10 +34,14 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_estimators.py --with-models
 	$(PY) benchmarks/bench_vision.py
 
+# docs/cli.md is generated from the parser; tests/test_cli_reference.py fails when they differ.
+docs: $(STAMP)
+	$(PY) -m evaluation.cli_reference --write docs/cli.md
+
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) build *.egg-info .pytest_cache .hypothesis
 
-# Mutation testing (README, "Development"): mutmut on the modules that carry the project's promises;
+# Mutation testing (docs/development.md): mutmut on the modules that carry the project's promises;
 # never part of `make test` or CI. MUTANTS: mutant name globs (default: every configured module);
 # MUTATION_TESTS: the test files this module's mutants run (the others of [tool.mutmut] are deselected).
 MUTANTS ?=

@@ -34,7 +34,7 @@ chain's stationary mix and the velocity, mixed each frame with the hold mode's 0
 in the damped mode, dies out, so the forecast stops. A third, CV mode was tried first: on the
 stress world (``WorldConfig.scenario("stress")``, full size, seed 0) hold / damped / CV had
 skill −0.79, −0.28, +0.07 over persistence at m = 1, 3, 6, hold / damped +0.23, +0.32, +0.36; on
-a real IMU recording (README) +0.54 / +0.50 / +0.49 against +0.85 / +0.77 / +0.61. ``fit``
+a real IMU recording (docs/classical-predictors.md) +0.54 / +0.50 / +0.49 against +0.85 / +0.77 / +0.61. ``fit``
 gives the damped mode the q and τ of a single damped Kalman filter (one τ for every damped mode,
 ``tau_``).
 

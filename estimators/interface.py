@@ -1,7 +1,7 @@
 """The one predictor interface: how every model of ψ — filter or network — is driven.
 
 A leaf module (it imports nothing of the project), so that ``kinematics``-free code, the
-learned models and the evaluation can all depend on it. See ``DESIGN.md``, "One predictor
+learned models and the evaluation can all depend on it. See ``docs/architecture.md``, "One predictor
 interface".
 
 A predictor takes, frame by frame, the observation(s) of the object angle ψ at frame n and
@@ -331,7 +331,7 @@ class Series:
 
 @runtime_checkable
 class Predictor(Protocol):
-    """What the evaluation knows of a model of ψ (DESIGN.md). Nothing else."""
+    """What the evaluation knows of a model of ψ (docs/architecture.md). Nothing else."""
 
     name: str
     lookahead: int

@@ -1,4 +1,4 @@
-"""The session dataset format (DESIGN.md, "Dataset format"): reading, validating, writing.
+"""The session dataset format (docs/architecture.md, "Dataset format"): reading, validating, writing.
 
 A dataset is a folder holding ``dataset.json`` (name, fps, the list of session files, free
 metadata) and one ``.npz`` per session; a session may also be a CSV file. Everything read from a

@@ -1,6 +1,6 @@
 """Fitted predictors that leave the report: export a run's models, apply a saved one to a session.
 
-DESIGN.md, "Saving and deploying a predictor". ``export_predictors`` writes every fitted predictor
+docs/architecture.md, "Saving and deploying a predictor". ``export_predictors`` writes every fitted predictor
 of a run (``teleop-intent run --export DIR``) into one folder::
 
     DIR/

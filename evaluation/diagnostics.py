@@ -1,5 +1,5 @@
-"""Warnings where a number of a results document means little (DESIGN.md, "evaluation/ owns …
-diagnostics (warnings)").
+"""Warnings where a number of a results document means little (docs/architecture.md, "Layout and
+who may import whom": the diagnostics are the evaluation's).
 
 ``diagnose(doc)`` reads a ``results.json`` document (``Results.to_dict()``, or the file read
 back) and returns plain-language warnings: too few test samples, a test in which ψ hardly moves,

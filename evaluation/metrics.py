@@ -1,4 +1,4 @@
-"""Scores of ψ predictions: pure functions of arrays (DESIGN.md, "one concept, one home").
+"""Scores of ψ predictions: pure functions of arrays (docs/architecture.md, "one concept, one home").
 
 Point scores (MSE, MAE in rad² / rad; on the training part's min-max scale of ψ, as the paper's
 Table 2 reports; RMSE in degrees for people; skill against persistence), and the statistics that

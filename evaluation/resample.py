@@ -1,6 +1,6 @@
 """Putting sessions on another frame clock, and checking that a run has one frame clock.
 
-DESIGN.md, "Scoring rule": all sessions of a run share one frame rate, because a lookahead m is
+docs/architecture.md, "Scoring rule": all sessions of a run share one frame rate, because a lookahead m is
 counted in frames and turned into milliseconds, the delay analysis' m and the filters' dt with
 that one rate. Recordings do not always agree (a 30 fps camera here, 60 fps there), so
 ``resample_session`` / ``resample_dataset`` (the ``teleop-intent resample`` command) put a

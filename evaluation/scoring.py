@@ -1,4 +1,4 @@
-"""The scoring rule (DESIGN.md, "Scoring rule"): which samples every model is scored on.
+"""The scoring rule (docs/architecture.md, "Scoring rule"): which samples every model is scored on.
 
 For lookahead m, in each test session, the prediction made at frame n (of ψ[n + m]) is scored
 for n = W − 1 … N − 1 − m where ψ[n + m] is finite and each stream used in the run has had a

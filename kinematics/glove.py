@@ -2,7 +2,7 @@
 
 The glove reads three joints of the thumb (rotation about the palm, split away from the palm,
 bend) and two of each other finger (split = ab/adduction, bend = flexion), 11 in all. The order
-of ``DEXMO_JOINTS`` is the column order of every ``q_dhg`` array of the project (DESIGN.md).
+of ``DEXMO_JOINTS`` is the column order of every ``q_dhg`` array of the project (docs/architecture.md).
 Ranges are those of a human hand within the glove's mechanical stops, in rad.
 """
 

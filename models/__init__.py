@@ -5,11 +5,11 @@
 
 The pipeline (sliding windows, the min-max scaler) is in ``models.pipeline``; every network is
 trained by ``models.training.train``; checkpoints (safetensors + JSON) by
-``models.checkpoint``. See the README, "Learned models".
+``models.checkpoint``. See docs/learned-models.md.
 
 Importing this package registers its two saved formats with ``estimators.saving`` (network
 checkpoints and composite folders), so that ``estimators.load_predictor`` opens them: the
-``estimators`` package may not import this one (DESIGN.md), this one fills its registry.
+``estimators`` package may not import this one (docs/architecture.md), this one fills its registry.
 """
 
 from models.checkpoint import load_checkpoint, save_checkpoint

@@ -1,6 +1,6 @@
 """The learned models' input pipeline: sliding windows and the min-max scaler.
 
-Written once here and used by every network of ``models/`` (DESIGN.md, "one concept, one
+Written once here and used by every network of ``models/`` (docs/architecture.md, "one concept, one
 home"). The scaler is fitted by each model on the training data it is given — never on
 validation or test data — so a model cannot see the range of what it will be scored on.
 """

@@ -1,7 +1,7 @@
 """Training presets: ``quick`` (tests, a first look), ``standard`` (the default run), ``paper``.
 
 The architecture of every network is the same in all presets (the paper's); a preset only sets
-the training schedule, through :func:`preset_config`. DESIGN.md gives the budgets: ``quick`` —
+the training schedule, through :func:`preset_config`. docs/architecture.md gives the budgets: ``quick`` —
 the whole ``run`` in under a minute; ``standard`` — the whole run in under 5 minutes on 2 CPU
 cores; ``paper`` — Table 1 exactly, however long it takes.
 
@@ -93,7 +93,7 @@ __all__ = ["ModelKind", "Preset", "preset_config"]
 
 
 class Preset(str, enum.Enum):
-    """A training budget (DESIGN.md, "Presets and budgets")."""
+    """A training budget (docs/architecture.md, "Presets and budgets")."""
 
     QUICK = "quick"
     STANDARD = "standard"

@@ -14,7 +14,7 @@ What this file proves:
   early stopping, the parts with a finite ψ), the FK calibration on the training parts per
   object, orders the columns vis, kin, fk, and says why a stream is left out.
 
-Every expected value is written out here from the rule's statement (DESIGN.md, "Scoring rule";
+Every expected value is written out here from the rule's statement (docs/architecture.md, "Scoring rule";
 the split docstrings), not computed with the code under test.
 """
 

@@ -114,7 +114,7 @@ class ImportOptions:
     psi: str | None = None
     image: str | None = None
     robot_joints: tuple[str, ...] | None = None
-    psi_axis: Axis = Axis.Z  # the camera's viewing axis (DESIGN.md)
+    psi_axis: Axis = Axis.Z  # the camera's viewing axis (docs/architecture.md)
     object: str = "unknown"  # as a session without an object name
     name: str | None = None  # the source's stem
     time: TimeSource = TimeSource.HEADER  # when the message was measured, not when it was written

@@ -3,7 +3,7 @@ every stream of a bag or a folder of logs onto the frames of one session.
 
 A recording holds streams that arrive at their own rates and with their own jitter (joint states
 at ~300 Hz, a glove at ~100 Hz, a camera at 30 fps, a reference angle at whatever rate); a session
-(DESIGN.md, "Dataset format") holds one row per frame. The rules, in the order they apply:
+(docs/architecture.md, "Dataset format") holds one row per frame. The rules, in the order they apply:
 
 1. **Stamps.** A message is placed at its header stamp (``--time header``, the default), or at
    the time the recorder wrote it where it has no header or its stamp is zero (said in a warning

@@ -1,4 +1,4 @@
-"""The README's pictures of the synthetic world, drawn by the world itself.
+"""The pictures of the synthetic world in docs/synthetic-world.md, drawn by the world itself.
 
 ``python -m evaluation.synthetic.figures OUT_DIR [--seed S] [--session NAME] [--quick]`` (or
 ``teleop-intent simulate OUT --figures DIR``) simulates one task session and writes
