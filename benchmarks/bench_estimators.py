@@ -49,6 +49,7 @@ from estimators import (
     Persistence,
     Series,
 )
+from estimators.checks import turn_and_hold
 from evaluation.timing import machine_info
 
 DT = 1.0 / 30.0  # s, a 30 fps camera
@@ -111,19 +112,7 @@ ENTRIES: list[Entry] = _filters()
 def move_and_hold(n: int, seed: int, p_missing: float = 0.05) -> Series:
     """A session of holds and minimum-jerk turns seen by two streams (vis σ 0.01, kin σ 0.02)."""
     rng = np.random.default_rng(seed)
-    psi = np.empty(n)
-    i, cur, moving = 0, 0.0, False
-    while i < n:
-        length = int(rng.integers(30, 70))
-        j = min(n, i + length)
-        if moving:
-            target = float(np.clip(cur + rng.choice([-1, 1]) * rng.uniform(0.4, 0.9), -1.4, 1.4))
-            u = np.arange(1, length + 1) / length
-            psi[i:j] = (cur + (target - cur) * (10 * u**3 - 15 * u**4 + 6 * u**5))[: j - i]
-            cur = target
-        else:
-            psi[i:j] = cur
-        i, moving = j, not moving
+    psi = turn_and_hold(rng, n, segment=(30, 70), turn=(0.4, 0.9))
     z = psi[:, None] + rng.normal(0.0, 1.0, (n, 2)) * np.array([0.01, 0.02])
     z[rng.random((n, 2)) < p_missing] = np.nan
     return Series(t=np.arange(n) * DT, z=z, streams=("vis", "kin"), psi=psi, name=f"s{seed}")

@@ -61,7 +61,7 @@ from numpy.typing import NDArray
 from estimators.interface import MAX_ABS_OBSERVATION, NotFittedError, Predictor, Series, Stream
 from estimators.saving import load_predictor
 
-__all__ = ["Promise", "check_predictor"]
+__all__ = ["Promise", "check_predictor", "turn_and_hold"]
 
 
 class Promise(str, enum.Enum):
@@ -93,25 +93,35 @@ _WRONG_TYPES: tuple[object, ...] = ("0.5", "abc", None, True, 1j, b"1", object()
 
 
 # -- data ----------------------------------------------------------------------------------------
-def _turn_and_hold(
-    rng: np.random.Generator, n: int, streams: tuple[str, ...], name: str, lead: int = 0, gap: int = 0
-) -> Series:
-    """A session of holds and minimum-jerk turns of ψ within ±1.4 rad, seen by each stream with
-    its own bias (0.02 rad × j for column j) and noise (σ = 0.01 rad × (j + 1)), 10 % of each stream's
-    frames NaN at random, the first ``lead`` frames and a ``gap`` of frames NaN in every stream."""
+def turn_and_hold(
+    rng: np.random.Generator, n: int, segment: tuple[int, int] = (20, 45), turn: tuple[float, float] = (0.3, 0.8)
+) -> np.ndarray:
+    """ψ (rad, shape (n,)) of an operator who holds, turns, holds …: segments of
+    ``segment`` frames (drawn uniformly), each turn a minimum-jerk move by ``turn`` rad (drawn
+    uniformly, either way) kept within ±1.4 rad. The checks' sessions and the benchmarks' use it."""
     psi = np.empty(n)
     i, cur, moving = 0, 0.0, False
     while i < n:
-        length = int(rng.integers(20, 45))
+        length = int(rng.integers(*segment))
         j = min(n, i + length)
         if moving:
-            target = float(np.clip(cur + rng.choice([-1.0, 1.0]) * rng.uniform(0.3, 0.8), -1.4, 1.4))
+            target = float(np.clip(cur + rng.choice([-1.0, 1.0]) * rng.uniform(*turn), -1.4, 1.4))
             u = np.arange(1, length + 1) / length
             psi[i:j] = (cur + (target - cur) * (10 * u**3 - 15 * u**4 + 6 * u**5))[: j - i]
             cur = target
         else:
             psi[i:j] = cur
         i, moving = j, not moving
+    return psi
+
+
+def _turn_and_hold(
+    rng: np.random.Generator, n: int, streams: tuple[str, ...], name: str, lead: int = 0, gap: int = 0
+) -> Series:
+    """A session of :func:`turn_and_hold`, seen by each stream with its own bias (0.02 rad × j for
+    column j) and noise (σ = 0.01 rad × (j + 1)), 10 % of each stream's frames NaN at random, the
+    first ``lead`` frames and a ``gap`` of frames NaN in every stream."""
+    psi = turn_and_hold(rng, n)
     k = len(streams)
     col = np.arange(k)
     z = psi[:, None] + 0.02 * col + rng.normal(0.0, 1.0, (n, k)) * 0.01 * (1 + col)  # (N, k)
