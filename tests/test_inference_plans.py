@@ -70,7 +70,10 @@ def test_the_encoder_plan_is_the_torch_forward(cfg: EncoderConfig, data) -> None
     y64 = _torch_forward(net, x, torch.float64)
     y32 = _torch_forward(net, x, torch.float32)
     assert y == pytest.approx(y64, rel=1e-9, abs=1e-9)
-    assert y == pytest.approx(y32, rel=2e-5, abs=2e-5)  # float32 rounding of the torch path
+    # Against the float32 forward the control loop would otherwise run: the plan is no further from
+    # it than the exact (float64) function is, i.e. the gap is torch's own float32 rounding. A
+    # fixed bound cannot say that: through three layer norms of a drawn network it reached 3.1e-5.
+    assert abs(y - y32) <= abs(y64 - y32) + 1e-9 * (1 + abs(y))
 
 
 def test_on_one_channel_the_blocks_are_one_constant_and_the_plan_knows_it() -> None:
