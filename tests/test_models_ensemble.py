@@ -193,7 +193,7 @@ def test_paper_pipeline_trains_and_its_step_equals_the_series():
     whole = pipe.predict_session(test)
     pipe.reset()
     loop = np.array([pipe.step(v, q) for v, q in zip(test.psi_vis, test.q_arh)])
-    np.testing.assert_allclose(whole, loop, atol=1e-5, equal_nan=True)
+    np.testing.assert_allclose(whole, loop, rtol=0, atol=1e-6, equal_nan=True)  # numpy plans vs torch
     assert set(pipe.predictors()) == {"Encoder[vis]", "Encoder[kin]", "StackingEnsemble"}
 
 
