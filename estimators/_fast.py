@@ -14,6 +14,15 @@ exact: the state, the covariance, the normalised innovation squared and the log-
 those of the joint update (the joint Gaussian factorises as p(z1) p(z2 | z1)); the 1-D innovation
 has a closed-form inverse 1/S. The covariance update is Joseph's form, as filterpy's.
 
+**A horizon in seconds** (``_models``, "A horizon in seconds"): ``Horizons`` turns τ (s) into
+what ψ̂ and its variance need from a posterior, b and c with ψ̂ = b·x and var = b P bᵀ + c
+(b the first row of F(f dt) F^k, c = (F(f dt) Q_k F(f dt)ᵀ)[0, 0] + Q(f dt)[0, 0] with
+Q_k = Σ_{j<k} F^j Q F^jᵀ); F^k and Q_k are tabulated once per filter as ``forecast_row`` forms
+them, so a whole number of frames gives exactly the lookahead's numbers. ``Chain`` gives the IMM's
+M(u) (``_models.ChainPower``) as plain floats: M^u = Σ_l λ_l^u E_l from M's spectrum, or the
+interpolation between whole powers. ``step`` and ``step1`` take such a plan for the frame's
+forecast (None: the lookahead's, the arithmetic of before).
+
 Nothing here checks its inputs: ``kalman`` and ``imm`` do, once, at construction.
 """
 
@@ -22,11 +31,33 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["FastIMM", "FastKalman", "pack_f", "pack_q", "pack_state", "robust_r", "unpack_state"]
+from estimators._models import (
+    ChainPower,
+    MotionModel,
+    chain_power,
+    chain_spectrum,
+    fraction_row,
+    markov_power,
+    split_horizon,
+)
+
+__all__ = [
+    "Chain",
+    "FastIMM",
+    "FastKalman",
+    "Horizons",
+    "IMMHorizons",
+    "pack_f",
+    "pack_q",
+    "pack_state",
+    "robust_r",
+    "unpack_state",
+]
 
 #: log(2π), for the Gaussian log-likelihood of an innovation.
 LOG_2PI = math.log(2.0 * math.pi)
@@ -185,6 +216,226 @@ def _psi_forecast(s: State, a: tuple[float, float, float], qm: float) -> tuple[f
     return mean, var
 
 
+# -- horizons in seconds ----------------------------------------------------------------------------
+#: Whole frames of F^k and Q_k a ``Horizons`` keeps (34 s at 30 fps); a longer horizon forms them
+#: by repeated squaring each time (log2 k products).
+TABLE_FRAMES = 1024
+
+Row = tuple[tuple[float, float, float], float]  # (b, c): ψ̂ = b·x, var = b P b' + c
+
+
+class Horizons:
+    """The forecast of ψ over a horizon τ (s) for one motion model: the plan (b, c) of ``row``.
+
+    Parameters
+    ----------
+    model : MotionModel
+    F, Q : ndarray, shape (3, 3)
+        The model's transition and process noise over one frame.
+    dt : float
+        Frame period (s).
+    q : float
+        The model's noise intensity (for the fractional step, ``_models.fraction_row``).
+    tau : float or None
+        DAMPED's time constant (s).
+
+    Nothing is computed before the first horizon is asked for (the fit builds many filters).
+    """
+
+    __slots__ = ("F", "Q", "dt", "fk", "last", "model", "q", "qk", "tail", "tau")
+
+    def __init__(
+        self,
+        model: MotionModel,
+        F: NDArray[np.float64],
+        Q: NDArray[np.float64],
+        dt: float,
+        q: float,
+        tau: float | None = None,
+    ) -> None:
+        self.model, self.F, self.Q, self.dt, self.q, self.tau = model, F, Q, float(dt), float(q), tau
+        self.fk: list[tuple[float, ...]] = []  # F^k: (f00, f01, f02, f11, f12, f22)
+        self.qk: list[QRow] = []  # Q_k = Σ_{j<k} F^j Q F^j', upper triangle
+        self.tail: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None  # the last F^k, Q_k
+        self.last: tuple[float, Row] | None = None  # the last τ asked for and its plan
+
+    def _powers(self, k: int) -> tuple[tuple[float, ...], QRow]:
+        """F^k and Q_k as packed floats: from the table (extended as ``forecast_row`` iterates,
+        so the numbers are its own), or by repeated squaring beyond ``TABLE_FRAMES``."""
+        if k < len(self.fk):
+            return self.fk[k], self.qk[k]
+        F, Q = self.F, self.Q
+        if k >= TABLE_FRAMES:
+            # (F^a, Q_a) then (F^b, Q_b): F^(a+b) = F^b F^a, Q_(a+b) = F^b Q_a F^b' + Q_b
+            Fk, Qk = np.eye(3), np.zeros((3, 3))
+            Fb, Qb = F, Q
+            n = k
+            while n:
+                if n & 1:
+                    Fk, Qk = Fb @ Fk, Fb @ Qk @ Fb.T + Qb
+                Fb, Qb = Fb @ Fb, Fb @ Qb @ Fb.T + Qb
+                n >>= 1
+            return _pack_fk(Fk), pack_q(Qk)
+        if not self.fk:
+            self.tail = np.eye(3), np.zeros((3, 3))
+            self.fk.append(_pack_fk(self.tail[0]))
+            self.qk.append(pack_q(self.tail[1]))
+        # from the last matrices themselves (a rounded F Q F' is not exactly symmetric, so its
+        # packed upper triangle would not continue forecast_row's sequence)
+        assert self.tail is not None
+        Fk, Qm = self.tail
+        while len(self.fk) <= k:
+            # Q_{k+1} = F Q_k F' + Q, F^{k+1} = F F^k (as forecast_row)
+            Qm = F @ Qm @ F.T + Q
+            Fk = F @ Fk
+            self.fk.append(_pack_fk(Fk))
+            self.qk.append(pack_q(Qm))
+        self.tail = Fk, Qm
+        return self.fk[k], self.qk[k]
+
+    def row(self, k: int, f: float) -> Row:
+        """(b, c) for k whole frames and a fraction f ∈ [0, 1) of one (``_models.split_horizon``).
+
+        f = 0: the first row of F^k and Q_k[0, 0], the numbers of ``forecast_row(F, Q, k)``.
+        Else, with (1, a1, a2) the first row of F(f dt) and q_f its Q[0, 0]: b = (1, a1, a2) F^k,
+        c = (1, a1, a2) Q_k (1, a1, a2)' + q_f.
+        """
+        if k < len(self.fk):
+            fk, qk = self.fk[k], self.qk[k]
+        else:
+            fk, qk = self._powers(k)
+        f00, f01, f02, f11, f12, f22 = fk
+        if f == 0.0:
+            return (f00, f01, f02), qk[0]
+        _, a1, a2, qf = fraction_row(self.model, self.dt, f, self.q, self.tau)
+        q00, q01, q02, q11, q12, q22 = qk
+        b = (f00, f01 + a1 * f11, f02 + a1 * f12 + a2 * f22)
+        c = q00 + 2.0 * (a1 * q01 + a2 * q02 + a1 * a2 * q12) + a1 * a1 * q11 + a2 * a2 * q22 + qf
+        return b, c
+
+    def at(self, tau: float) -> Row:
+        """(b, c) for a horizon of τ seconds (the last τ's plan is kept: a constant horizon costs
+        one comparison)."""
+        last = self.last
+        if last is not None and last[0] == tau:
+            return last[1]
+        out = self.row(*split_horizon(tau, self.dt))
+        self.last = (tau, out)
+        return out
+
+
+def _pack_fk(F: NDArray[np.float64]) -> tuple[float, ...]:
+    return (float(F[0, 0]), float(F[0, 1]), float(F[0, 2]), float(F[1, 1]), float(F[1, 2]), float(F[2, 2]))
+
+
+Matrix = tuple[tuple[float, ...], ...]
+
+
+class Chain:
+    """The IMM's mode chain over u = k + f frames, M(u) (``_models.ChainPower``), as plain floats.
+
+    M^k is ``_models.markov_power``'s (so a whole number of frames gives the lookahead's numbers);
+    FRACTIONAL M(u) = Σ_l λ_l^u E_l (``_models.chain_spectrum``; principal powers, complex
+    eigenvalues included; an entry below 0 by rounding is set to 0), with the projectors of equal
+    eigenvalues summed and those of λ = 1 a constant (the stay matrix: M(u) = E_1 + λ^u (I − E_1),
+    9 products); INTERPOLATED (1 − f) M^k + f M^{k+1}. Which one, and M's spectrum, are found
+    when a fraction is first asked for.
+    """
+
+    __slots__ = ("M", "const", "fractional", "groups", "n", "powers")
+
+    def __init__(self, M: NDArray[np.float64]) -> None:
+        self.M = np.asarray(M, dtype=np.float64)
+        self.n = self.M.shape[0]
+        self.powers: dict[int, Matrix] = {}
+        self.fractional: bool | None = None  # decided on the first fraction
+        self.const: list[float] | list[complex] = []  # Σ of the projectors of λ = 1, flattened
+        self.groups: list[tuple[Any, list[Any]]] = []  # (λ, Σ of its projectors, flattened)
+
+    def power(self, k: int) -> Matrix:
+        """M^k (``markov_power``), cached."""
+        out = self.powers.get(k)
+        if out is None:
+            out = tuple(tuple(float(v) for v in row) for row in markov_power(self.M, k))
+            if k <= TABLE_FRAMES:
+                self.powers[k] = out
+        return out
+
+    def _decide(self) -> None:
+        self.fractional = chain_power(self.M) is ChainPower.FRACTIONAL
+        if not self.fractional:
+            return
+        lam, E = chain_spectrum(self.M)
+        conv = complex if np.iscomplexobj(lam) or np.iscomplexobj(E) else float
+        n = self.n
+        const = np.zeros(n * n, dtype=E.dtype)
+        groups: list[tuple[Any, Any]] = []
+        for v, El in zip(lam, E):
+            flat = El.reshape(-1)
+            if abs(v - 1.0) <= 1e-12:
+                const = const + flat
+                continue
+            for g, (w, acc) in enumerate(groups):
+                if abs(v - w) <= 1e-12 * max(1.0, abs(w)):
+                    groups[g] = (w, acc + flat)
+                    break
+            else:
+                groups.append((v, flat))
+        self.const = [conv(c) for c in const]
+        self.groups = [(conv(w), [conv(e) for e in acc]) for w, acc in groups]
+
+    def at(self, k: int, f: float) -> Matrix:
+        """M(k + f), f ∈ [0, 1)."""
+        if f == 0.0:
+            return self.power(k)
+        if self.fractional is None:
+            self._decide()
+        if not self.fractional:
+            lo, hi = self.power(k), self.power(k + 1)
+            g = 1.0 - f
+            return tuple(tuple(g * a + f * b for a, b in zip(ra, rb)) for ra, rb in zip(lo, hi))
+        u = k + f
+        flat = self.const
+        for lam, E in self.groups:
+            p = lam**u  # principal power (complex ** float for a complex λ)
+            flat = [a + p * e for a, e in zip(flat, E)]
+        if flat and isinstance(flat[0], complex):
+            flat = [v.real for v in flat]
+        flat = [v if v > 0.0 else 0.0 for v in flat]
+        n = self.n
+        return tuple(tuple(flat[i * n : i * n + n]) for i in range(n))
+
+
+Ahead = tuple[Matrix, tuple[tuple[float, float, float], ...], tuple[float, ...]]  # (M(u), b_j, c_j)
+
+
+class IMMHorizons:
+    """An IMM's plan for a horizon τ (s): M(τ/dt) (``Chain``) and each mode's (b_j, c_j)
+    (``Horizons``), as ``FastIMM`` takes them for the lookahead (``Mm``, ``a``, ``qm``)."""
+
+    __slots__ = ("chain", "dt", "last", "modes")
+
+    def __init__(self, dt: float, chain: Chain, modes: Sequence[Horizons]) -> None:
+        self.dt, self.chain, self.modes = float(dt), chain, tuple(modes)
+        self.last: tuple[float, Ahead] | None = None
+
+    def at(self, tau: float) -> Ahead:
+        """The plan for τ seconds (the last τ's is kept)."""
+        last = self.last
+        if last is not None and last[0] == tau:
+            return last[1]
+        k, f = split_horizon(tau, self.dt)
+        bs = []
+        cs = []
+        for h in self.modes:
+            b, c = h.row(k, f)
+            bs.append(b)
+            cs.append(c)
+        out = (self.chain.at(k, f), tuple(bs), tuple(cs))
+        self.last = (tau, out)
+        return out
+
+
 # -- Kalman filter --------------------------------------------------------------------------------
 class FastKalman:
     """A Kalman filter over [ψ, ψ̇, ψ̈] with k scalar streams, and its m-step forecast.
@@ -206,13 +457,16 @@ class FastKalman:
     c : float or None
         Threshold of the robust (Huber) update on the normalised innovation |y| / √S
         (``robust_r``); None (default) is the Gaussian update.
+    horizons : Horizons or None
+        The model's forecasts for a horizon in seconds (``horizon``); None: only the lookahead.
 
     Attributes
     ----------
     s : State
         The posterior after the last step (the prior ``s0`` after ``reset``).
     forecast, forecast_variance : float
-        ψ̂[n + m] (rad) and its variance (rad²) after the last step.
+        ψ̂ (rad) and its variance (rad²) after the last step: m frames ahead, or the horizon of
+        the plan that step was given.
     nis : float
         Normalised innovation squared y' S^-1 y of the last step (NaN if nothing was observed).
     log_likelihood : float
@@ -224,8 +478,8 @@ class FastKalman:
     """
 
     __slots__ = (
-        "a", "c", "f", "forecast", "forecast_variance", "log_likelihood", "nis", "q", "qm", "r",
-        "rs", "s", "s0", "weight",
+        "a", "c", "f", "forecast", "forecast_variance", "horizons", "log_likelihood", "nis", "q",
+        "qm", "r", "rs", "s", "s0", "weight",
     )  # fmt: skip
 
     def __init__(
@@ -237,7 +491,9 @@ class FastKalman:
         a: tuple[float, float, float],
         qm: float,
         c: float | None = None,
+        horizons: Horizons | None = None,
     ) -> None:
+        self.horizons = horizons
         self.c = None if c is None else float(c)
         self.f = f
         self.q = q
@@ -256,8 +512,19 @@ class FastKalman:
         self.log_likelihood = _NAN
         self.weight = _NAN
 
-    def step1(self, z: float) -> float:
-        """Predict, update with the one stream's z (NaN = predict only); return ψ̂[n + m]."""
+    def horizon(self, tau: float) -> Row:
+        """The plan (b, c) of a forecast τ seconds ahead (for ``step1``, ``step``, ``forecast_at``)."""
+        if self.horizons is None:
+            raise RuntimeError("this filter was built without its model's horizons (only its lookahead)")
+        return self.horizons.at(tau)
+
+    def forecast_at(self, plan: Row) -> tuple[float, float]:
+        """ψ̂ and its variance (rad, rad²) for ``plan`` from the posterior; changes nothing."""
+        return _psi_forecast(self.s, plan[0], plan[1])
+
+    def step1(self, z: float, plan: Row | None = None) -> float:
+        """Predict, update with the one stream's z (NaN = predict only); return ψ̂[n + m], or ψ̂
+        for the horizon of ``plan`` (``horizon``)."""
         s = predict(self.s, self.f, self.q)
         if z == z:  # not NaN: finite (the predictors refuse ±inf before it gets here)
             if self.c is None:
@@ -275,12 +542,16 @@ class FastKalman:
             self.log_likelihood = _NAN
             self.weight = _NAN
         self.s = s
-        mean, self.forecast_variance = _psi_forecast(s, self.a, self.qm)
+        if plan is None:
+            mean, self.forecast_variance = _psi_forecast(s, self.a, self.qm)
+        else:
+            mean, self.forecast_variance = _psi_forecast(s, plan[0], plan[1])
         self.forecast = mean
         return mean
 
-    def step(self, zs: Sequence[float]) -> float:
-        """Predict, update with each finite stream in turn; return ψ̂[n + m].
+    def step(self, zs: Sequence[float], plan: Row | None = None) -> float:
+        """Predict, update with each finite stream in turn; return ψ̂[n + m] (or for ``plan``'s
+        horizon, as ``step1``).
 
         ``zs`` holds one value per stream (NaN = that stream is missing at this frame).
         """
@@ -304,7 +575,10 @@ class FastKalman:
         self.nis = nis if seen else _NAN
         self.log_likelihood = ll if seen else _NAN
         self.weight = weight if seen else _NAN
-        mean, self.forecast_variance = _psi_forecast(s, self.a, self.qm)
+        if plan is None:
+            mean, self.forecast_variance = _psi_forecast(s, self.a, self.qm)
+        else:
+            mean, self.forecast_variance = _psi_forecast(s, plan[0], plan[1])
         self.forecast = mean
         return mean
 
@@ -376,6 +650,8 @@ class FastIMM:
         Threshold of the robust (Huber) update (``robust_r``), applied in every mode to its own
         innovation; the mode's likelihood is then N(y_j; 0, S'_j) of the update it made. None
         (default): the Gaussian update.
+    horizons : IMMHorizons or None
+        The forecasts for a horizon in seconds (``horizon``); None: only the lookahead.
 
     Attributes
     ----------
@@ -384,8 +660,11 @@ class FastIMM:
     mu : list of float, length r
         The mode probabilities after the last step.
     forecast : float
-        ψ̂[n + m] after the last step (the variance is computed on demand:
-        ``forecast_variance()``).
+        ψ̂[n + m] after the last step, or ψ̂ for the horizon of the plan it was given (the
+        variance and the mode probabilities of that forecast are computed on demand:
+        ``forecast_variance()``, ``forecast_mode_probabilities()``).
+    ahead : tuple
+        The plan (M(u), b_j, c_j) of the last step's forecast: (Mm, a, qm) for the lookahead.
     log_likelihood : float
         log Σ_j c̄_j N(y_j; 0, S_j) of the last step's measurements (NaN if none).
     weight : float
@@ -394,8 +673,8 @@ class FastIMM:
     """
 
     __slots__ = (
-        "M", "Mm", "a", "c", "dims", "forecast", "fs", "log_likelihood", "mu", "mu0", "n", "qm",
-        "qs", "r", "s0", "states", "weight",
+        "M", "Mm", "a", "ahead", "ahead0", "c", "dims", "forecast", "fs", "horizons",
+        "log_likelihood", "mu", "mu0", "n", "qm", "qs", "r", "s0", "states", "weight",
     )  # fmt: skip
 
     def __init__(
@@ -411,7 +690,9 @@ class FastIMM:
         qm: Sequence[float],
         dims: Sequence[int] | None = None,
         c: float | None = None,
+        horizons: IMMHorizons | None = None,
     ) -> None:
+        self.horizons = horizons
         self.c = None if c is None else float(c)
         self.n = len(fs)
         self.dims = tuple(dims) if dims is not None else (3,) * len(fs)
@@ -431,6 +712,7 @@ class FastIMM:
         self.mu0 = [float(v) / total for v in mu0]
         self.a = tuple(tuple(float(v) for v in aj) for aj in a)
         self.qm = tuple(float(v) for v in qm)
+        self.ahead0: Ahead = (self.Mm, self.a, self.qm)  # the lookahead's plan
         self.reset()
 
     def reset(self) -> None:
@@ -439,7 +721,15 @@ class FastIMM:
         self.mu = list(self.mu0)
         self.log_likelihood = _NAN
         self.weight = _NAN
-        self.forecast = self._forecast_mean()
+        self.ahead = self.ahead0
+        self.forecast = self._forecast_mean(self.ahead0)
+
+    def horizon(self, tau: float) -> Ahead:
+        """The plan (M(u), b_j, c_j) of a forecast τ seconds ahead (u = τ/dt frames), for
+        ``step`` and the ``*_at`` forecasts."""
+        if self.horizons is None:
+            raise RuntimeError("this IMM was built without its modes' horizons (only its lookahead)")
+        return self.horizons.at(tau)
 
     def _filter(self, zs: Sequence[float]) -> float:
         """One IMM cycle on the measurements ``zs`` (NaN = missing); returns the log-likelihood."""
@@ -601,26 +891,35 @@ class FastIMM:
         # log Σ_j c̄_j L_j = λ + log Σ_j c̄_j L_j e^-λ (log-sum-exp; the floors add < 1e-300)
         return top + math.log(total)
 
-    def _forecast_mean(self) -> float:
-        """ψ̂[n + m] = Σ_j c̄ᵐ_j a_j·x0ᵐ_j = Σ_j Σ_i Mᵐ_ij μ_i a_j·x_i."""
-        Mm = self.Mm
+    def _forecast_mean(self, ahead: Ahead) -> float:
+        """ψ̂[n + m] = Σ_j c̄ᵐ_j a_j·x0ᵐ_j = Σ_j Σ_i Mᵐ_ij μ_i a_j·x_i (Mᵐ, a_j of ``ahead``)."""
+        Mm, a = ahead[0], ahead[1]
         mu = self.mu
         states = self.states
         rng = range(self.n)
         out = 0.0
         for j in rng:
-            a0, a1, a2 = self.a[j]
+            a0, a1, a2 = a[j]
             for i in rng:
                 s = states[i]
                 out += Mm[i][j] * mu[i] * (a0 * s[0] + a1 * s[1] + a2 * s[2])
         return out
 
-    def step(self, zs: Sequence[float]) -> float:
-        """One IMM cycle on ``zs`` (one value per stream, NaN = missing); return ψ̂[n + m]."""
+    def step(self, zs: Sequence[float], ahead: Ahead | None = None) -> float:
+        """One IMM cycle on ``zs`` (one value per stream, NaN = missing); return ψ̂[n + m], or ψ̂
+        for the horizon of ``ahead`` (``horizon``)."""
         self.log_likelihood = self._filter(zs)
-        out = self._forecast_mean()
+        if ahead is None:
+            ahead = self.ahead0
+        self.ahead = ahead
+        out = self._forecast_mean(ahead)
         self.forecast = out
         return out
+
+    def forecast_at(self, ahead: Ahead) -> tuple[float, float, list[float]]:
+        """ψ̂, its variance and the predicted mode probabilities for ``ahead`` from the
+        posterior; changes nothing."""
+        return self._forecast_mean(ahead), self._variance(ahead), self._cbar(ahead)
 
     def forecasts(self, zs: NDArray[np.float64]) -> NDArray[np.float64]:
         """ψ̂[n + m] after each row of ``zs`` (N, k), from the prior (the filter is reset first)."""
@@ -642,25 +941,34 @@ class FastIMM:
         return total
 
     def forecast_mode_probabilities(self) -> list[float]:
-        """c̄ᵐ = μ Mᵐ: the mode probabilities predicted m frames on."""
-        Mm = self.Mm
+        """c̄ᵐ = μ Mᵐ: the mode probabilities predicted m frames on (or over the horizon of the
+        last step's plan)."""
+        return self._cbar(self.ahead)
+
+    def _cbar(self, ahead: Ahead) -> list[float]:
+        Mm = ahead[0]
         mu = self.mu
         rng = range(self.n)
         return [sum([mu[i] * Mm[i][j] for i in rng]) for j in rng]
 
     def forecast_variance(self) -> float:
+        """Variance (rad²) of the last step's forecast (``_variance`` of its plan)."""
+        return self._variance(self.ahead)
+
+    def _variance(self, ahead: Ahead) -> float:
         """Variance (rad²) of ψ̂[n + m] under the mixture of the modes' m-step forecasts.
 
         Mode j starts from its m-step mixed initial condition (ω^m_ij = M^m_ij μ_i / c̄ᵐ_j) and is
         propagated m frames by its own model:
         var_j = Σ_i ω^m_ij (a_j P_i a_j' + (a_j·x_i − ψ̂_j)²) + q_m,j, and
-        var = Σ_j c̄ᵐ_j (var_j + (ψ̂_j − ψ̂)²).
+        var = Σ_j c̄ᵐ_j (var_j + (ψ̂_j − ψ̂)²). For a horizon, Mᵐ, a_j and q_m,j are those of
+        ``ahead`` (M(u), b_j, c_j).
         """
-        Mm = self.Mm
+        Mm, a, qm = ahead
         mu = self.mu
         states = self.states
         rng = range(self.n)
-        cm = self.forecast_mode_probabilities()
+        cm = self._cbar(ahead)
         means = []
         variances = []
         for j in rng:
@@ -668,7 +976,7 @@ class FastIMM:
                 means.append(0.0)
                 variances.append(0.0)
                 continue
-            a0, a1, a2 = self.a[j]
+            a0, a1, a2 = a[j]
             w = [Mm[i][j] * mu[i] / cm[j] for i in rng]
             proj = []
             spread = []
@@ -679,7 +987,7 @@ class FastIMM:
                     a0 * (a0 * p00 + 2.0 * (a1 * p01 + a2 * p02)) + a1 * (a1 * p11 + 2.0 * a2 * p12) + a2 * a2 * p22
                 )
             mj = sum([w[i] * proj[i] for i in rng])
-            vj = sum([w[i] * (spread[i] + (proj[i] - mj) ** 2) for i in rng]) + self.qm[j]
+            vj = sum([w[i] * (spread[i] + (proj[i] - mj) ** 2) for i in rng]) + qm[j]
             means.append(mj)
             variances.append(vj)
         mean = sum([cm[j] * means[j] for j in rng])

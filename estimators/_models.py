@@ -51,34 +51,59 @@ i.e. q_c τ³ (x − 2(1 − e) + (1 − e²)/2), q_c τ² (1 − e)² / 2, q_c 
 to the continuous white-noise acceleration model (q_c dt³/3, …), not to this project's CV;
 the piecewise-constant form keeps τ → ∞ equal to CV and q in CV's units, so that the modes of
 an IMM compare and the CV default is a sensible start of the fit.
+
+**A horizon in seconds** (``forecast_at(tau)``, ``step(z, horizon=tau)``). τ ≥ 0 is split into k
+whole frames and a fraction f ∈ [0, 1) of one (``split_horizon``; within ``HORIZON_SNAP`` of a
+whole number it is that number, f = 0). The mean is (F(τ) x)[0]: all four models are semigroups,
+F(a) F(b) = F(a + b) on the model's block (CV, CA: the exponential of a nilpotent generator;
+DAMPED: τ_d(1 − e^{−a/τ_d}) + e^{−a/τ_d} τ_d(1 − e^{−b/τ_d}) = τ_d(1 − e^{−(a+b)/τ_d}); HOLD: ψ
+stays), so F(f dt) F^k = F(τ). The variance is that of k whole frames exactly as the m-step
+forecast's, F^k P F^kᵀ + Σ_{j<k} F^j Q F^jᵀ, then one step of f dt with F(f dt) and the noise of
+that shorter step (``fraction_step``), which is 0 at f = 0 and Q at f = 1: at τ = m dt it is the
+m-step variance, and it is continuous in τ. The noise of the shorter step follows each model's
+statement: HOLD's random walk of ψ and CA's random walk of ψ̈ (an increment per frame) add f q
+(a random walk's variance grows with time); CV's and DAMPED's acceleration, held over the step,
+has variance q over the shorter step too, so their Q(h) = q Γ(h) Γ(h)ᵀ (``process_noise`` at h).
+(CA's Q at h alone would keep q on ψ̈ as h → 0, a jump in the state's covariance at f = 0.)
+The IMM's chain over u = τ/dt frames is M(u) (``ChainPower``, ``markov_fraction``).
 """
 
 from __future__ import annotations
 
 import enum
 import math
+import warnings
 from typing import TypeVar
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from numpy.typing import NDArray
+from scipy.linalg import expm, fractional_matrix_power, logm
 
 __all__ = [
     "DEFAULT_Q",
     "DEFAULT_TAU",
     "DIM_X",
+    "HORIZON_SNAP",
     "TAU_MAX",
     "TAU_MIN_FRAMES",
     "Backend",
+    "ChainPower",
     "FitObjective",
     "MotionModel",
+    "chain_power",
+    "chain_spectrum",
     "check_tau",
     "check_transition",
     "coerce_enum",
     "damped_gamma",
     "forecast_row",
+    "fraction_row",
+    "fraction_step",
+    "markov_fraction",
     "markov_power",
     "process_noise",
+    "split_horizon",
     "transition_matrix",
 ]
 
@@ -331,3 +356,156 @@ def check_transition(M: NDArray[np.float64], what: str = "transition matrix") ->
     rows = M.sum(axis=1)
     if not np.allclose(rows, 1.0, rtol=0, atol=1e-12):
         raise ValueError(f"{what}: rows must sum to 1 (M[i, j] = P(mode i -> mode j)); row sums {rows.tolist()}")
+
+
+# -- forecasts for a horizon in seconds -----------------------------------------------------------
+#: A horizon within this many frames of a whole number k of frames is k frames exactly
+#: (``split_horizon``): τ = m dt formed in floats (3 × (1/30) / (1/30) = 3.0000000000000004)
+#: then gives the m-step forecast bit for bit, and the forecast moves by a 1e-9 frame's worth.
+HORIZON_SNAP = 1e-9
+
+
+def split_horizon(tau: float, dt: float) -> tuple[int, float]:
+    """A horizon τ >= 0 (s) as k whole frames of dt (s) and a fraction f ∈ [0, 1) of one.
+
+    τ/dt within ``HORIZON_SNAP`` of a whole number k gives (k, 0.0); otherwise
+    (⌊τ/dt⌋, τ/dt − ⌊τ/dt⌋). Nothing is checked: the predictors check τ first.
+    """
+    u = tau / dt
+    k = round(u)
+    if abs(u - k) <= HORIZON_SNAP:
+        return int(k), 0.0
+    k = math.floor(u)
+    return int(k), u - k
+
+
+def fraction_step(
+    model: MotionModel, dt: float, f: float, q: float, tau: float | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """F and Q of a step of h = f dt (0 <= f <= 1) of ``model``, whose q is stated per frame of dt.
+
+    The last step of a forecast over k + f frames (module docstring). F = F(h)
+    (``transition_matrix`` at h). Q is 0 at f = 0 and ``process_noise(model, dt, q, tau)`` at
+    f = 1: HOLD f q on ψ; CV and DAMPED q Γ(h) Γ(h)ᵀ (``process_noise`` at h); CA f q Γ(h) Γ(h)ᵀ
+    with Γ(h) = [h²/2, h, 1] (f × ``process_noise`` at h).
+
+    Returns
+    -------
+    F, Q : ndarray, shape (3, 3)
+    """
+    h = f * dt
+    F = transition_matrix(model, h, tau)
+    if model is MotionModel.HOLD:
+        # a random walk of ψ: q rad² per frame, f q over the fraction
+        Q = f * process_noise(model, dt, q)
+    elif model is MotionModel.CA:
+        # a random walk of ψ̈ (q per frame, f q over the fraction), carried by the step's dynamics
+        Q = f * process_noise(model, h, q)
+    else:
+        # an acceleration of variance q held over the (shorter) step
+        Q = process_noise(model, h, q, tau)
+    return F, Q
+
+
+def fraction_row(
+    model: MotionModel, dt: float, f: float, q: float, tau: float | None = None
+) -> tuple[float, float, float, float]:
+    """What a forecast of ψ needs of ``fraction_step``, as plain floats for the fast path: the
+    first row (1, a1, a2) of its F and its Q[0, 0] (rad²), written out per model."""
+    h = f * dt
+    if model is MotionModel.HOLD:
+        return 1.0, 0.0, 0.0, f * q
+    if model is MotionModel.CV:
+        # F row 0 = [1, h, 0]; Q00 = q h⁴/4
+        return 1.0, h, 0.0, 0.25 * q * (h * h) * (h * h)
+    if model is MotionModel.CA:
+        # F row 0 = [1, h, h²/2]; Q00 = f q h⁴/4
+        return 1.0, h, 0.5 * h * h, 0.25 * f * q * (h * h) * (h * h)
+    tau = check_tau(tau, "DAMPED: tau")
+    g0, _ = damped_gamma(h, tau)
+    # F row 0 = [1, τ(1 − e^{−h/τ}), 0]; Q00 = q Γ0(h)²
+    return 1.0, -tau * math.expm1(-h / tau), 0.0, q * g0 * g0
+
+
+class ChainPower(str, enum.Enum):
+    """How the IMM's mode chain over u = k + f frames (k whole, f ∈ [0, 1)), M(u), is formed.
+
+    ``FRACTIONAL``: M(u) = M^u = expm(u G), the principal fractional power, where M = expm(G)
+    for a generator G (real, every off-diagonal entry >= 0, rows summing to 0: a continuous-time
+    Markov chain whose transition over one frame is M). M(u) is then a transition matrix for
+    every u >= 0, and M^u = expm(G u) is the same matrix whichever way it is computed. The stay
+    matrix with p_stay > 1/r (r modes) is one: G = log(λ) (I − 11ᵀ/r), λ = (r p_stay − 1)/(r − 1).
+    ``INTERPOLATED``: M has no such generator (an eigenvalue <= 0, as for p_stay <= 1/r; a
+    principal logarithm that is complex or has a negative off-diagonal entry, as for a chain that
+    cycles through its modes; or a defective M). Some M^u (0 < f < 1) then has negative or
+    complex entries, and M(u) = (1 − f) M^k + f M^{k+1} instead: a transition matrix between
+    those of the two whole frames around u.
+
+    Both are M^k at whole frames and continuous in u (``chain_power`` decides,
+    ``markov_fraction`` forms it).
+    """
+
+    FRACTIONAL = "fractional"
+    INTERPOLATED = "interpolated"
+
+
+def _eigen(M: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray]:
+    """Eigenvalues, right eigenvectors (columns) and their inverse (rows) of M."""
+    if np.array_equal(M, M.T):  # the stay matrix: orthonormal eigenvectors
+        lam, V = np.linalg.eigh(M)
+        return lam, V, V.T
+    lam, V = np.linalg.eig(M)
+    return lam, V, np.linalg.inv(V)
+
+
+def chain_power(M: NDArray[np.float64]) -> ChainPower:
+    """Whether the mode chain M (``M[i, j]`` = P(i → j)) has a generator (``ChainPower``).
+
+    FRACTIONAL where the principal matrix logarithm G = logm(M) is real (imaginary parts below
+    1e-12), its off-diagonal entries are >= −1e-12, expm(G) gives M back (to 1e-10) and M is
+    diagonalisable with well-conditioned eigenvectors (condition number below 1e8, which the
+    fast path's M^u = Σ_l λ_l^u E_l needs); INTERPOLATED otherwise.
+    """
+    M = np.asarray(M, dtype=np.float64)
+    lam, V, _ = _eigen(M)
+    if np.any(np.abs(lam) == 0.0) or np.linalg.cond(V) > 1e8:
+        return ChainPower.INTERPOLATED
+    with warnings.catch_warnings():  # scipy warns where logm is inaccurate; checked below
+        warnings.simplefilter("ignore")
+        G = logm(M)
+    if not np.all(np.isfinite(G)) or np.max(np.abs(np.imag(G))) > 1e-12:
+        return ChainPower.INTERPOLATED
+    G = np.real(G)
+    off = G[~np.eye(M.shape[0], dtype=bool)]
+    if off.size and off.min() < -1e-12:
+        return ChainPower.INTERPOLATED
+    if not np.allclose(expm(G), M, rtol=0, atol=1e-10):
+        return ChainPower.INTERPOLATED
+    return ChainPower.FRACTIONAL
+
+
+def chain_spectrum(M: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+    """M = Σ_l λ_l E_l (eigenvalues λ_l, projectors E_l = v_l w_lᵀ), so that M^u = Σ_l λ_l^u E_l
+    for a ``ChainPower.FRACTIONAL`` M (principal powers; complex where M has complex eigenvalues).
+
+    Returns
+    -------
+    lam : ndarray, shape (r,)
+    E : ndarray, shape (r, r, r)
+        ``E[l]`` = the projector of λ_l.
+    """
+    lam, V, W = _eigen(np.asarray(M, dtype=np.float64))
+    E = np.einsum("il,lj->lij", V, W)  # (r, r, r): E[l] = outer(V[:, l], W[l])
+    return lam, E
+
+
+def markov_fraction(M: NDArray[np.float64], k: int, f: float, kind: ChainPower) -> NDArray[np.float64]:
+    """M(k + f), the mode chain's transition over k whole frames and a fraction f ∈ [0, 1) of one
+    (``ChainPower``): ``markov_power(M, k)`` at f = 0; else scipy's principal
+    ``fractional_matrix_power`` (FRACTIONAL; entries below 0 by rounding set to 0), or
+    (1 − f) M^k + f M^{k+1} (INTERPOLATED). Shape (r, r)."""
+    if f == 0.0:
+        return markov_power(M, k)
+    if kind is ChainPower.FRACTIONAL:
+        return np.maximum(np.real(fractional_matrix_power(np.asarray(M, dtype=np.float64), k + f)), 0.0)
+    return (1.0 - f) * markov_power(M, k) + f * markov_power(M, k + 1)

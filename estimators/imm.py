@@ -58,7 +58,17 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import expit, logit
 
 from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead
-from estimators._fast import LIKELIHOOD_FLOOR, FastIMM, pack_f, pack_q, pack_state, unpack_state
+from estimators._fast import (
+    LIKELIHOOD_FLOOR,
+    Chain,
+    FastIMM,
+    Horizons,
+    IMMHorizons,
+    pack_f,
+    pack_q,
+    pack_state,
+    unpack_state,
+)
 from estimators._fitting import (
     ROBUST_RANGE,
     data_fingerprint,
@@ -76,17 +86,22 @@ from estimators._models import (
     DEFAULT_TAU,
     DIM_X,
     Backend,
+    ChainPower,
     FitObjective,
     MotionModel,
+    chain_power,
     check_tau,
     check_transition,
     coerce_enum,
     forecast_row,
+    fraction_step,
+    markov_fraction,
     markov_power,
     process_noise,
+    split_horizon,
     transition_matrix,
 )
-from estimators.interface import BasePredictor, Series
+from estimators.interface import BasePredictor, Series, check_horizons
 from estimators.kalman import (
     ForecastFit,
     SequentialKalmanFilter,
@@ -255,6 +270,11 @@ class _FilterpyIMM:
     innovation), and filterpy's own routines mix and combine with it. With two
     streams the modes are ``kalman.SequentialKalmanFilter`` (filterpy's ``update_sequential`` on
     the finite streams), so a missing stream is skipped.
+
+    A horizon of τ seconds (``horizon``; u = τ/dt = k + f frames): the chain's M(u) from
+    ``_models.markov_fraction`` (scipy's ``fractional_matrix_power``, or the interpolation), and
+    each mode's mixed condition carried k frames by its F, Q and one step by
+    ``_models.fraction_step`` (the modes' ``q``, ``dt``, ``tau``), with filterpy's ``predict``.
     """
 
     def __init__(
@@ -267,7 +287,13 @@ class _FilterpyIMM:
         mu0: Sequence[float],
         m: int,
         robust: float | None = None,
+        modes: Sequence[MotionModel] | None = None,
+        dt: float | None = None,
+        q: Sequence[float] | None = None,
+        tau: float | None = None,
     ) -> None:
+        self.modes, self.dt, self.q, self.tau = modes, dt, q, tau
+        self._chain: ChainPower | None = None  # found on the first fractional horizon
         self.robust = robust
         self.Fs = [np.array(F) for F in Fs]
         self.Qs = [np.array(Q) for Q in Qs]
@@ -303,7 +329,25 @@ class _FilterpyIMM:
     def step1(self, z: float) -> float:
         return self.step((z,))
 
-    def step(self, zs: Sequence[float]) -> float:
+    def horizon(self, tau: float) -> tuple:
+        """(M(u), k, [(F(f dt), Q(f dt)) per mode] or None where f = 0) for τ seconds."""
+        if self.modes is None or self.dt is None or self.q is None:
+            raise RuntimeError("this IMM was built without its modes, dt and q (only its lookahead)")
+        k, f = split_horizon(tau, self.dt)
+        if f == 0.0:
+            return markov_power(self.M, k), k, None
+        if self._chain is None:
+            self._chain = chain_power(self.M)
+        Mu = markov_fraction(self.M, k, f, self._chain)
+        return Mu, k, [fraction_step(mode, self.dt, f, qj, self.tau) for mode, qj in zip(self.modes, self.q)]
+
+    def forecast_at(self, ahead: tuple) -> tuple[float, float, list[float]]:
+        """ψ̂, its variance and the predicted mode probabilities for ``ahead`` (``horizon``);
+        the filters are untouched."""
+        mean, var, cm = self._ahead(*ahead)
+        return mean, var, [float(v) for v in cm]
+
+    def step(self, zs: Sequence[float], ahead: tuple | None = None) -> float:
         imm = self.imm
         z = np.asarray(zs, dtype=np.float64).reshape(self.k)
         ok = np.isfinite(z)
@@ -330,29 +374,39 @@ class _FilterpyIMM:
             imm.x_post, imm.P_post = imm.x.copy(), imm.P.copy()
             self.log_likelihood = float(top + np.log(total))  # log Σ_j c̄_j L_j
             self.weight = min(f.weight for f in imm.filters) if self.robust is not None else 1.0
-        return self._forecast()
+        return self._forecast(ahead)
 
-    def _forecast(self) -> float:
+    def _ahead(
+        self, Mm: NDArray[np.float64], k: int, fracs: Sequence[tuple[NDArray, NDArray]] | None
+    ) -> tuple[float, float, NDArray[np.float64]]:
+        """ψ̂, its variance and c̄ for the chain's Mm over the horizon, k whole frames and the
+        fractional steps ``fracs`` (one (F, Q) per mode, or None)."""
         imm = self.imm
         mu = imm.mu
-        cm = mu @ self.Mm  # c̄ᵐ_j = Σ_i μ_i Mᵐ_ij
+        cm = mu @ Mm  # c̄ᵐ_j = Σ_i μ_i Mᵐ_ij
         means, variances = [], []
         for j, (F, Q) in enumerate(zip(self.Fs, self.Qs)):
             if cm[j] == 0.0:  # a mode predicted impossible (μ underflow with m = 0): no weight
                 means.append(0.0)
                 variances.append(0.0)
                 continue
-            w = self.Mm[:, j] * mu / cm[j]  # ωᵐ_ij
+            w = Mm[:, j] * mu / cm[j]  # ωᵐ_ij
             x = sum(wi * f.x for wi, f in zip(w, imm.filters))
             P = sum(wi * (np.outer(f.x - x, f.x - x) + f.P) for wi, f in zip(w, imm.filters))
-            for _ in range(self.m):
+            for _ in range(k):
                 x, P = kf_predict(x, P, F, Q)
+            if fracs is not None:
+                x, P = kf_predict(x, P, fracs[j][0], fracs[j][1])
             means.append(float(x[0, 0]))
             variances.append(float(P[0, 0]))
         mean = float(np.dot(cm, means))
+        return mean, float(np.dot(cm, np.asarray(variances) + (np.asarray(means) - mean) ** 2)), cm
+
+    def _forecast(self, ahead: tuple | None = None) -> float:
+        mean, self._forecast_variance, self._cm = (
+            self._ahead(self.Mm, self.m, None) if ahead is None else self._ahead(*ahead)
+        )
         self.forecast = mean
-        self._forecast_variance = float(np.dot(cm, np.asarray(variances) + (np.asarray(means) - mean) ** 2))
-        self._cm = cm
         return mean
 
     def forecast_variance(self) -> float:
@@ -394,8 +448,11 @@ def make_imm_engine(
     Fs = [transition_matrix(mode, dt, tau) for mode in modes]
     Qs = [process_noise(mode, dt, qj, tau) for mode, qj in zip(modes, q)]
     if backend is Backend.FILTERPY:
-        return _FilterpyIMM(Fs, Qs, M, r, p0, mu0, m, robust)
+        return _FilterpyIMM(Fs, Qs, M, r, p0, mu0, m, robust, modes, dt, list(q), tau)
     rows = [forecast_row(F, Q, m) for F, Q in zip(Fs, Qs)]
+    horizons = IMMHorizons(
+        dt, Chain(M), [Horizons(mode, F, Q, dt, qj, tau) for mode, F, Q, qj in zip(modes, Fs, Qs, q)]
+    )
     return FastIMM(
         [pack_f(F) for F in Fs],
         [pack_q(Q) for Q in Qs],
@@ -408,6 +465,7 @@ def make_imm_engine(
         [qm for _, qm in rows],
         [mode.dim for mode in modes],
         robust,
+        horizons,
     )
 
 
@@ -445,13 +503,13 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
     nll_ : float
         Negative log-likelihood per observed training frame at the fitted parameters.
     forecast : float
-        ψ̂[n + m] (rad) after the last step.
+        ψ̂[n + m] (rad) after the last step (after ``step(z, horizon=τ)``: τ seconds after n).
     forecast_variance : float
         Its variance (rad²), computed when read (fast backend).
     mode_probabilities : ndarray, shape (r,)
         P(mode j at frame n | observations up to n) after the last step; sums to 1.
     forecast_mode_probabilities : ndarray, shape (r,)
-        The mode probabilities predicted for frame n + m, μ Mᵐ.
+        The mode probabilities predicted for frame n + m, μ Mᵐ (for the last step's horizon).
     log_likelihood : float
         log p(observations at n | past) = log Σ_j c̄_j L_j of the last step (NaN if none).
     weight : float
@@ -472,6 +530,20 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
         stamp); the filter state is left as it was.
     TypeError
         From ``step``: an observation that is not a real number (a str, None, a bool).
+
+    Notes
+    -----
+    **Any horizon** (``takes_horizon``): ``forecast_at(τ)``, ``forecast_variance_at(τ)``,
+    ``forecast_mode_probabilities_at(τ)``, ``step(z, horizon=τ)``,
+    ``predict_series(series, horizons)`` and ``trace(series, horizons)`` forecast τ seconds
+    ahead with the m-step forecast's one interaction over u = τ/dt frames: c̄(u) = μ M(u),
+    ω_ij = M(u)_ij μ_i / c̄(u)_j, each mode's mixed condition carried τ by its own model as in
+    ``KalmanPredictor`` (k frames, then one step of f dt with that step's noise) and mixed as
+    for m. M(u) is the chain's fractional power M^u = expm(u log M) where M has a generator (the
+    stay matrix with p_stay > 1/r; ``_models.ChainPower.FRACTIONAL``), else (p_stay <= 1/r, or a
+    full matrix without one) the interpolation (1 − f) M^k + f M^{k+1} (``INTERPOLATED``): both
+    are transition matrices, equal Mᵐ at τ = m dt (so the forecast is the m-step one, bit for
+    bit) and continuous in τ.
     """
 
     n_streams = 1
@@ -479,6 +551,7 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
     handles_missing = True
     gives_variance = True
     checks_observations = True
+    takes_horizon = True
 
     def __init__(
         self,
@@ -565,6 +638,20 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
     @property
     def forecast_mode_probabilities(self) -> NDArray[np.float64]:
         return np.array(self._engine.forecast_mode_probabilities(), dtype=np.float64)
+
+    @property
+    def chain_power(self) -> ChainPower:
+        """How M over a fraction of a frame is formed for ``forecast_at`` (``_models.ChainPower``):
+        FRACTIONAL (M^u, M has a generator) or INTERPOLATED (between whole powers)."""
+        return chain_power(self._M)
+
+    def forecast_mode_probabilities_at(self, tau: float) -> NDArray[np.float64]:
+        """c̄(τ) = μ M(τ/dt), the mode probabilities predicted τ seconds after the last frame,
+        shape (r,); the state is not changed (``forecast_at``)."""
+        self._check_fitted()
+        tau = self._check_horizon(tau)
+        engine = self._engine
+        return np.array(engine.forecast_at(engine.horizon(tau))[2], dtype=np.float64)
 
     @property
     def log_likelihood(self) -> float:
@@ -832,9 +919,38 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
         # step has checked z (checks_observations): a float, NaN or finite within the bound
         return self._engine.step((float(z),))  # type: ignore[arg-type]
 
+    def _step_at(self, z: float | ArrayLike, tau: float) -> float:
+        # z as in _step (a tuple of floats for a fusion filter); τ checked by step
+        engine = self._engine
+        zs = (float(z),) if self.n_streams == 1 else z  # type: ignore[arg-type]
+        return engine.step(zs, engine.horizon(tau))  # type: ignore[arg-type]
+
+    def _forecast_at(self, tau: float) -> float:
+        engine = self._engine
+        return engine.forecast_at(engine.horizon(tau))[0]
+
+    def _forecast_variance_at(self, tau: float) -> float:
+        engine = self._engine
+        return engine.forecast_at(engine.horizon(tau))[1]
+
     def _rows(self, series: Series) -> list:
         # one tuple of Python floats per frame, as step() builds it
         return [tuple(row) for row in series.z.tolist()]
+
+    def _plans(self, tau: NDArray[np.float64] | None, n: int) -> list:
+        """Each frame's forecast plan for the horizons ``tau`` (s), computed once per distinct
+        value; None for every frame without horizons (the lookahead)."""
+        if tau is None:
+            return [None] * n
+        horizon = self._engine.horizon
+        plans: dict[float, Any] = {}
+        out = []
+        for t in tau.tolist():
+            plan = plans.get(t)
+            if plan is None:
+                plan = plans[t] = horizon(t)
+            out.append(plan)
+        return out
 
     def _predict_series(self, series: Series) -> NDArray[np.float64]:
         engine = self._engine
@@ -842,18 +958,28 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
         step = engine.step
         return np.array([step(z) for z in self._rows(series)], dtype=np.float64)
 
-    def trace(self, series: Series) -> FilterTrace:
+    def _predict_series_at(self, series: Series, tau: NDArray[np.float64]) -> NDArray[np.float64]:
+        engine = self._engine
+        engine.reset()
+        step = engine.step
+        plans = self._plans(tau, len(series))
+        return np.array([step(z, p) for z, p in zip(self._rows(series), plans)], dtype=np.float64)
+
+    def trace(self, series: Series, horizons: ArrayLike | None = None) -> FilterTrace:
         """Reset, run over ``series`` and return every frame's outputs, mode probabilities
-        included (``FilterTrace``). The forecasts equal ``predict_series(series)``."""
+        included (``FilterTrace``). The forecasts equal ``predict_series(series, horizons)``
+        (``horizons``: one τ per frame, s; None: the lookahead), the variances are theirs."""
         self._check_fitted()
         self._check_series(series)
+        tau = None if horizons is None else check_horizons(horizons, len(series), self.name)
         engine = self._engine
         engine.reset()
         n = len(series)
         out = np.empty((4, n))
         mus = np.empty((n, len(self.modes)))
+        plans = self._plans(tau, n)
         for i, z in enumerate(self._rows(series)):
-            out[0, i] = engine.step(z)
+            out[0, i] = engine.step(z, plans[i])
             out[1, i] = engine.forecast_variance()
             out[2, i] = engine.log_likelihood
             out[3, i] = engine.weight

@@ -25,12 +25,23 @@ Two ways to drive it, which must agree:
 * ``predict_series(series)`` — offline, a whole session at once, possibly vectorised. It equals
   ``reset()`` followed by a loop of ``step`` over ``series.z`` (a contract test asserts this for
   every predictor).
+
+**A horizon in seconds.** A predictor that declares ``takes_horizon`` (the classical ones) also
+forecasts any horizon τ >= 0 s, not only its ``lookahead`` of m frames: ``step(z, horizon=τ)``
+returns ψ̂(t_n + τ) for that frame, ``predict_series(series, horizons)`` takes one τ per frame
+(shape (N,), and equals the ``step`` loop with the same horizons), and ``forecast_at(τ)`` /
+``forecast_variance_at(τ)`` give the forecast from the current state without changing it. A
+horizon must be a finite real number in [0, ``MAX_HORIZON``] s (``ValueError`` naming the
+predictor otherwise, ``TypeError`` for a non-number; the state is unchanged); a predictor without
+the capability raises ``NotImplementedError`` when given one. ``horizon=None`` (the default) is
+the lookahead, exactly as before.
 """
 
 from __future__ import annotations
 
 import abc
 import enum
+import math
 import numbers
 import reprlib
 from collections.abc import Mapping, Sequence
@@ -47,12 +58,15 @@ except ImportError:  # pragma: no cover - Python 3.10
 
 __all__ = [
     "MAX_ABS_OBSERVATION",
+    "MAX_HORIZON",
     "BasePredictor",
     "NotFittedError",
     "Predictor",
     "Series",
     "Stream",
     "aligned_targets",
+    "check_horizon",
+    "check_horizons",
     "check_observation",
     "check_observations",
     "check_series_values",
@@ -63,6 +77,11 @@ __all__ = [
 #: is a unit or pipeline error or a sensor's sentinel (1e30, DBL_MAX); refusing it also keeps every
 #: product a filter forms (z², z²/S with S >= 1e-12 rad²) far from overflow.
 MAX_ABS_OBSERVATION = 1e6
+
+#: The longest forecast horizon (s) accepted: one hour. A teleoperation link's delay is well below
+#: a second; a larger value is a unit error (ms or µs given as s) or a sentinel, and refusing it
+#: keeps a filter's k-frame forecast (k = τ / dt) finite and cheap.
+MAX_HORIZON = 3600.0
 
 
 class Stream(str, enum.Enum):
@@ -209,6 +228,66 @@ def check_observations(z: object, k: int, name: str) -> tuple[float, ...]:
             f" {type(z).__name__} {reprlib.repr(z)}"
         )
     return tuple([_scalar(v, name) for v in items])
+
+
+def check_horizon(horizon: object, name: str) -> float:
+    """A forecast horizon as a float τ (s), checked: a real number in [0, ``MAX_HORIZON``].
+
+    Raises
+    ------
+    TypeError
+        If it is not a real number (a str, a bool, an array of several values, ...).
+    ValueError
+        If it is NaN, ±inf, negative or beyond ``MAX_HORIZON`` (naming the predictor).
+    """
+    if type(horizon) is float and 0.0 <= horizon <= MAX_HORIZON:  # the hot path
+        return horizon
+    if isinstance(horizon, numbers.Real) and not isinstance(horizon, bool):
+        try:
+            tau = float(horizon)
+        except OverflowError:
+            tau = math.inf
+        if 0.0 <= tau <= MAX_HORIZON:
+            return tau
+        raise ValueError(
+            f"{name}: horizon {reprlib.repr(horizon)} refused: a forecast horizon must be a finite"
+            f" number of seconds in [0, {MAX_HORIZON:g}] (None = the lookahead)"
+        )
+    raise TypeError(
+        f"{name}: a horizon must be a real number of seconds (None = the lookahead), got"
+        f" {type(horizon).__name__} {reprlib.repr(horizon)}"
+    )
+
+
+def check_horizons(horizons: object, n: int, name: str) -> NDArray[np.float64]:
+    """One forecast horizon per frame as a float array τ (s), shape (n,), each checked as in
+    ``check_horizon``.
+
+    Raises
+    ------
+    ValueError
+        If ``horizons`` is not n real numbers (wrong shape or length, not numbers), or one is
+        NaN, ±inf, negative or beyond ``MAX_HORIZON`` (naming the predictor and the frame).
+    """
+    try:
+        tau = np.asarray(horizons, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{name}: horizons must be an array of {n} numbers of seconds, one per frame; got"
+            f" {type(horizons).__name__} {reprlib.repr(horizons)}"
+        ) from None
+    if isinstance(horizons, (str, bytes)) or tau.shape != (n,):
+        raise ValueError(
+            f"{name}: horizons must have shape ({n},), one horizon (s) per frame of the series; got shape {tau.shape}"
+        )
+    bad = ~((tau >= 0.0) & (tau <= MAX_HORIZON))  # NaN fails both
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"{name}: horizons[{i}] = {float(tau[i])!r} refused: a forecast horizon must be a"
+            f" finite number of seconds in [0, {MAX_HORIZON:g}]"
+        )
+    return tau
 
 
 def check_series_values(series: Series, name: str, training: bool = False) -> None:
@@ -376,6 +455,13 @@ class BasePredictor(abc.ABC):
         model's wrong number of values ``ValueError``), so that ``_step`` receives a float (one
         stream) or a tuple of ``n_streams`` floats, NaN or in bounds. The classical predictors
         do; the default (False) leaves any check to the subclass.
+    ``takes_horizon``
+        Whether ``step(z, horizon)``, ``predict_series(series, horizons)``, ``forecast_at`` (and,
+        with ``gives_variance``, ``forecast_variance_at``) forecast a horizon in seconds (module
+        docstring). Such a subclass implements ``_step_at``, ``_forecast_at`` (and
+        ``_forecast_variance_at``) and may override ``_predict_series_at``; the public methods
+        check the horizon first. The default (False) refuses a horizon
+        (``NotImplementedError``).
     """
 
     n_streams: ClassVar[int] = 1
@@ -383,6 +469,7 @@ class BasePredictor(abc.ABC):
     handles_missing: ClassVar[bool] = True
     gives_variance: ClassVar[bool] = False
     checks_observations: ClassVar[bool] = False
+    takes_horizon: ClassVar[bool] = False
 
     name: str = "predictor"
     lookahead: int = 1
@@ -412,31 +499,73 @@ class BasePredictor(abc.ABC):
         self._check_fitted()
         self._reset()
 
-    def step(self, z: float | ArrayLike) -> float:
-        """Take the observation(s) at frame n; return ψ̂[n + m] (rad).
+    def step(self, z: float | ArrayLike, horizon: float | None = None) -> float:
+        """Take the observation(s) at frame n; return ψ̂[n + m] (rad), or, given ``horizon`` τ
+        (s; ``takes_horizon``), ψ̂ τ seconds after frame n.
 
         Changes the per-session state (the filter state or the input window), unless the
-        observation is refused (``checks_observations``: ``ValueError`` / ``TypeError``, the state
-        unchanged); ``NotFittedError`` before a required ``fit``.
+        observation or the horizon is refused (``checks_observations``: ``ValueError`` /
+        ``TypeError``, the state unchanged; a horizon: ``check_horizon``, and
+        ``NotImplementedError`` without ``takes_horizon``); ``NotFittedError`` before a
+        required ``fit``. The forecast attributes a predictor has (``forecast``,
+        ``forecast_variance``) then describe the returned forecast.
         """
         if not self._fitted and self.requires_fit:
             self._check_fitted()
+        if horizon is not None:
+            horizon = self._check_horizon(horizon)
         if self.checks_observations:
             k = self.n_streams
             if k != 1:
                 z = check_observations(z, k, self.name)
             elif not (type(z) is float and -MAX_ABS_OBSERVATION <= z <= MAX_ABS_OBSERVATION):
                 z = check_observation(z, self.name)  # (a finite float in bounds needs nothing)
-        return float(self._step(z))
+        if horizon is None:
+            return float(self._step(z))
+        return float(self._step_at(z, horizon))
 
-    def predict_series(self, series: Series) -> NDArray[np.float64]:
-        """Reset, then predict ψ̂[n + m] for every frame n of ``series``; shape (N,).
+    def predict_series(self, series: Series, horizons: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Reset, then predict ψ̂[n + m] for every frame n of ``series``; shape (N,). Given
+        ``horizons`` (shape (N,), s; ``takes_horizon``), ψ̂ horizons[n] seconds after frame n,
+        equal to the ``step`` loop with the same horizons.
 
         Leaves the per-session state as after the last frame of ``series``.
+
+        Raises
+        ------
+        ValueError
+            A horizon that is not finite and in [0, ``MAX_HORIZON``], or not one per frame
+            (``check_horizons``); ``NotImplementedError`` without ``takes_horizon``.
         """
         self._check_fitted()
         self._check_series(series)
-        return self._predict_series(series)
+        if horizons is None:
+            return self._predict_series(series)
+        self._check_takes_horizon()
+        tau = check_horizons(horizons, len(series), self.name)
+        return self._predict_series_at(series, tau)
+
+    def forecast_at(self, tau: float) -> float:
+        """ψ̂ (rad) τ seconds after the last frame stepped (after ``reset``: after the start of
+        the session, from the prior), from the current state, which it does not change.
+
+        At τ = m dt it is the m-step forecast (``forecast`` after a ``step`` with no horizon).
+        Needs ``takes_horizon`` (``NotImplementedError`` otherwise); τ is checked as in
+        ``check_horizon``.
+        """
+        self._check_fitted()
+        return float(self._forecast_at(self._check_horizon(tau)))
+
+    def forecast_variance_at(self, tau: float) -> float:
+        """The variance (rad²) of ``forecast_at(tau)``; the state is not changed.
+
+        Needs ``takes_horizon`` and ``gives_variance`` (``NotImplementedError`` otherwise).
+        """
+        self._check_fitted()
+        tau = self._check_horizon(tau)
+        if not self.gives_variance:
+            raise NotImplementedError(f"{self.name} gives no variance (gives_variance = False)")
+        return float(self._forecast_variance_at(tau))
 
     # -- to implement -----------------------------------------------------------------------
     def _fit(self, train: list[Series], val: list[Series] | None) -> None:  # noqa: B027
@@ -456,7 +585,37 @@ class BasePredictor(abc.ABC):
             out[n] = self._step(z[n])
         return out
 
+    def _step_at(self, z: float | ArrayLike, tau: float) -> float:
+        """``_step`` with the forecast τ seconds ahead (``takes_horizon``; τ checked)."""
+        raise NotImplementedError(f"{type(self).__name__} declares takes_horizon but has no _step_at")
+
+    def _predict_series_at(self, series: Series, tau: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``_predict_series`` with one checked horizon per frame; the default loops ``_step_at``."""
+        self._reset()
+        z = series.z if self.n_streams > 1 else series.z[:, 0]
+        out = np.empty(len(series))
+        for n, t in enumerate(tau.tolist()):
+            out[n] = self._step_at(z[n], t)
+        return out
+
+    def _forecast_at(self, tau: float) -> float:
+        raise NotImplementedError(f"{type(self).__name__} declares takes_horizon but has no _forecast_at")
+
+    def _forecast_variance_at(self, tau: float) -> float:
+        raise NotImplementedError(f"{type(self).__name__} declares gives_variance but has no _forecast_variance_at")
+
     # -- checks ------------------------------------------------------------------------------
+    def _check_takes_horizon(self) -> None:
+        if not self.takes_horizon:
+            raise NotImplementedError(
+                f"{self.name} forecasts only its lookahead of {self.lookahead} frame(s): it does not"
+                " take a horizon in seconds (takes_horizon = False); pass horizon=None"
+            )
+
+    def _check_horizon(self, horizon: object) -> float:
+        self._check_takes_horizon()
+        return check_horizon(horizon, self.name)
+
     def _check_fitted(self) -> None:
         if self.requires_fit and not self._fitted:
             raise NotFittedError(f"{self.name} is not fitted yet: call fit(train, val) first")

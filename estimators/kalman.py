@@ -75,7 +75,7 @@ from filterpy.kalman import predict as kf_predict
 from numpy.typing import ArrayLike, NDArray
 
 from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead
-from estimators._fast import FastKalman, pack_f, pack_q, pack_state, unpack_state
+from estimators._fast import FastKalman, Horizons, pack_f, pack_q, pack_state, unpack_state
 from estimators._fitting import (
     FORECAST_EVALS,
     FORECAST_FRAMES,
@@ -107,10 +107,12 @@ from estimators._models import (
     check_tau,
     coerce_enum,
     forecast_row,
+    fraction_step,
     process_noise,
+    split_horizon,
     transition_matrix,
 )
-from estimators.interface import BasePredictor, Series
+from estimators.interface import BasePredictor, Series, check_horizons
 
 __all__ = ["Backend", "KalmanConfig", "KalmanPredictor", "MotionModel", "SequentialKalmanFilter"]
 
@@ -309,6 +311,10 @@ class _FilterpyKalman:
     ``step``, ``step1``, ``forecast``, ``forecast_variance``, ``nis``, ``log_likelihood``,
     ``weight``, ``state``). With ``robust`` (c), ``SequentialKalmanFilter`` for any k: it sets
     R per update.
+
+    A horizon of τ seconds (``horizon``): k predictions with F, Q as for the lookahead, then one
+    with ``_models.fraction_step``'s F(f dt), Q(f dt) (the model's ``dt``, ``q``, ``tau``), on
+    copies with filterpy's functional ``predict``.
     """
 
     def __init__(
@@ -320,9 +326,13 @@ class _FilterpyKalman:
         p0: Sequence[float],
         m: int,
         robust: float | None = None,
+        dt: float | None = None,
+        q: float | None = None,
+        tau: float | None = None,
     ) -> None:
         d = model.dim
         k = len(r)
+        self.model, self.dt, self.q, self.tau = model, dt, q, tau
         self.d, self.k, self.m = d, k, m
         self.F = F[:d, :d].copy()  # (d, d)
         self.Q = Q[:d, :d].copy()  # (d, d)
@@ -347,10 +357,25 @@ class _FilterpyKalman:
         self.weight = _NAN
         self._forecast()
 
-    def step1(self, z: float) -> float:
-        return self.step((z,))
+    def step1(self, z: float, plan: tuple | None = None) -> float:
+        return self.step((z,), plan)
 
-    def step(self, zs: Sequence[float]) -> float:
+    def horizon(self, tau: float) -> tuple[int, tuple[NDArray[np.float64], NDArray[np.float64]] | None]:
+        """(k, (F(f dt), Q(f dt)) on the model's block, or None where f = 0) for τ seconds."""
+        if self.dt is None or self.q is None:
+            raise RuntimeError("this filter was built without dt and q (only its lookahead)")
+        k, f = split_horizon(tau, self.dt)
+        if f == 0.0:
+            return k, None
+        F, Q = fraction_step(self.model, self.dt, f, self.q, self.tau)
+        d = self.d
+        return k, (F[:d, :d].copy(), Q[:d, :d].copy())
+
+    def forecast_at(self, plan: tuple) -> tuple[float, float]:
+        """ψ̂ and its variance for ``plan`` (``horizon``); the filter is untouched."""
+        return self._ahead(*plan)
+
+    def step(self, zs: Sequence[float], plan: tuple | None = None) -> float:
         kf = self.kf
         z = np.asarray(zs, dtype=np.float64).reshape(self.k)
         ok = np.isfinite(z)
@@ -370,7 +395,7 @@ class _FilterpyKalman:
             self.nis = float((kf.y.T @ kf.SI @ kf.y)[0, 0])
             self.log_likelihood = None  # read from kf when asked (scipy's logpdf is slow)
             self.weight = 1.0
-        return self._forecast()
+        return self._forecast(plan)
 
     @property
     def log_likelihood(self) -> float:
@@ -383,13 +408,20 @@ class _FilterpyKalman:
     def log_likelihood(self, value: float | None) -> None:
         self._log_likelihood = value
 
-    def _forecast(self) -> float:
-        # m predictions on copies (the functional predict returns new arrays; kf is untouched)
+    def _ahead(
+        self, k: int, frac: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    ) -> tuple[float, float]:
+        # k predictions on copies (the functional predict returns new arrays; kf is untouched),
+        # then the fractional step's
         x, P = self.kf.x, self.kf.P
-        for _ in range(self.m):
+        for _ in range(k):
             x, P = kf_predict(x, P, self.F, self.Q)
-        self.forecast = float(x[0, 0])
-        self.forecast_variance = float(P[0, 0])
+        if frac is not None:
+            x, P = kf_predict(x, P, frac[0], frac[1])
+        return float(x[0, 0]), float(P[0, 0])
+
+    def _forecast(self, plan: tuple | None = None) -> float:
+        self.forecast, self.forecast_variance = self._ahead(self.m) if plan is None else self._ahead(*plan)
         return self.forecast
 
     def state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -421,10 +453,12 @@ def make_kalman_engine(
     F = transition_matrix(model, dt, tau)
     Q = process_noise(model, dt, q, tau)
     if backend is Backend.FILTERPY:
-        return _FilterpyKalman(model, F, Q, r, p0, m, robust)
+        return _FilterpyKalman(model, F, Q, r, p0, m, robust, dt, q, tau)
     a, qm = forecast_row(F, Q, m)
     s0 = pack_state(np.zeros(DIM_X), np.diag(np.asarray(p0, dtype=np.float64)))
-    return FastKalman(pack_f(F), pack_q(Q), r, s0, (float(a[0]), float(a[1]), float(a[2])), qm, robust)
+    horizons = Horizons(model, F, Q, dt, q, tau)
+    a3 = (float(a[0]), float(a[1]), float(a[2]))
+    return FastKalman(pack_f(F), pack_q(Q), r, s0, a3, qm, robust, horizons)
 
 
 def tau_bounds(dt: float) -> tuple[float, float]:
@@ -672,7 +706,8 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
     nll_ : float
         Negative log-likelihood per observed training frame at the fitted parameters.
     forecast : float
-        ψ̂[n + m] (rad) after the last ``step`` (from the prior after ``reset``).
+        ψ̂[n + m] (rad) after the last ``step`` (from the prior after ``reset``); after
+        ``step(z, horizon=τ)``, ψ̂ τ seconds after frame n.
     forecast_variance : float
         Its variance (rad²).
     nis : float
@@ -705,6 +740,15 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
     ``step`` changes the filter state; the forecast is computed from copies and never changes
     it. Before the first finite observation the forecast is the prior's (ψ̂ = 0 with a variance
     of about ``p0[0]``): every output is finite from the first frame on.
+
+    **Any horizon** (``takes_horizon``): ``forecast_at(τ)``, ``forecast_variance_at(τ)``,
+    ``step(z, horizon=τ)``, ``predict_series(series, horizons)`` and ``trace(series, horizons)``
+    forecast τ seconds ahead. With τ/dt = k + f (k whole frames, f ∈ [0, 1);
+    ``_models.split_horizon``): ψ̂ = (F(f dt) F^k x)[0] = (F(τ) x)[0] (the models are semigroups),
+    and the variance is the k-step one, F^k P F^kᵀ + Σ_{j<k} F^j Q F^jᵀ, carried through one more
+    step of f dt with that step's own noise (``_models.fraction_step``: 0 at f = 0, Q at f = 1).
+    At τ = m dt this is the m-step forecast exactly (bit for bit on both backends), and it is
+    continuous in τ.
     """
 
     n_streams = 1
@@ -712,6 +756,7 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
     handles_missing = True
     gives_variance = True
     checks_observations = True
+    takes_horizon = True
 
     def __init__(
         self,
@@ -941,9 +986,39 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
         # step has checked z (checks_observations): a float, NaN or finite within the bound
         return self._engine.step1(float(z))  # type: ignore[arg-type]
 
+    def _step_at(self, z: float | ArrayLike, tau: float) -> float:
+        # z as in _step (a tuple of floats for a fusion filter); τ checked by step
+        engine = self._engine
+        if self.n_streams == 1:
+            return engine.step1(float(z), engine.horizon(tau))  # type: ignore[arg-type]
+        return engine.step(z, engine.horizon(tau))  # type: ignore[arg-type]
+
+    def _forecast_at(self, tau: float) -> float:
+        engine = self._engine
+        return engine.forecast_at(engine.horizon(tau))[0]
+
+    def _forecast_variance_at(self, tau: float) -> float:
+        engine = self._engine
+        return engine.forecast_at(engine.horizon(tau))[1]
+
     def _rows(self, series: Series) -> list:
         # Python floats, as step() converts them, so the loop below equals a loop of step()
         return series.z[:, 0].tolist() if self.n_streams == 1 else series.z.tolist()
+
+    def _plans(self, tau: NDArray[np.float64] | None, n: int) -> list:
+        """Each frame's forecast plan for the horizons ``tau`` (s), computed once per distinct
+        value; None for every frame without horizons (the lookahead)."""
+        if tau is None:
+            return [None] * n
+        horizon = self._engine.horizon
+        plans: dict[float, Any] = {}
+        out = []
+        for t in tau.tolist():
+            plan = plans.get(t)
+            if plan is None:
+                plan = plans[t] = horizon(t)
+            out.append(plan)
+        return out
 
     def _predict_series(self, series: Series) -> NDArray[np.float64]:
         engine = self._engine
@@ -951,21 +1026,32 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
         step = engine.step1 if self.n_streams == 1 else engine.step
         return np.array([step(z) for z in self._rows(series)], dtype=np.float64)
 
-    def trace(self, series: Series) -> FilterTrace:
+    def _predict_series_at(self, series: Series, tau: NDArray[np.float64]) -> NDArray[np.float64]:
+        engine = self._engine
+        engine.reset()
+        step = engine.step1 if self.n_streams == 1 else engine.step
+        plans = self._plans(tau, len(series))
+        return np.array([step(z, p) for z, p in zip(self._rows(series), plans)], dtype=np.float64)
+
+    def trace(self, series: Series, horizons: ArrayLike | None = None) -> FilterTrace:
         """Reset, run over ``series`` and return every frame's outputs (``FilterTrace``), the
         robust update's weights included (1.0 where an observation had full weight).
 
-        The forecasts equal ``predict_series(series)``; the state is left after the last frame.
+        The forecasts equal ``predict_series(series, horizons)`` (``horizons``: one τ per frame,
+        s; None: the lookahead), and the variances are theirs; the state is left after the last
+        frame.
         """
         self._check_fitted()
         self._check_series(series)
+        tau = None if horizons is None else check_horizons(horizons, len(series), self.name)
         engine = self._engine
         engine.reset()
         step = engine.step1 if self.n_streams == 1 else engine.step
         n = len(series)
         out = np.empty((5, n))
+        plans = self._plans(tau, n)
         for i, z in enumerate(self._rows(series)):
-            out[0, i] = step(z)
+            out[0, i] = step(z, plans[i])
             out[1, i] = engine.forecast_variance
             out[2, i] = engine.nis
             out[3, i] = engine.log_likelihood

@@ -1,7 +1,9 @@
 """Persistence: ψ̂[n + m] is the latest finite observation at or before frame n.
 
 The floor every predictor is measured against (the ``skill`` of a result row is 1 − MSE / MSE of
-persistence). It ignores m: the object is predicted to stay where it was last seen. Before the
+persistence). It ignores m, and a horizon in seconds likewise (``takes_horizon``:
+``step(z, horizon)``, ``predict_series(series, horizons)`` and ``forecast_at(tau)`` give the same
+value): the object is predicted to stay where it was last seen. Before the
 first finite observation of a session it returns NaN (there is nothing to persist): the one
 classical predictor whose output may be NaN, and only then.
 
@@ -52,6 +54,7 @@ class Persistence(SavedAsFilterFile, BasePredictor):
     handles_missing = True
     gives_variance = False
     checks_observations = True
+    takes_horizon = True  # the last observation, whatever the horizon
 
     def __init__(self, lookahead: int = 1, name: str = "Persistence") -> None:
         self.name = name
@@ -66,6 +69,15 @@ class Persistence(SavedAsFilterFile, BasePredictor):
         if z == z:  # not NaN
             self.last = z
         return self.last
+
+    def _step_at(self, z: float | ArrayLike, tau: float) -> float:
+        return self._step(z)  # the object stays where it was last seen, however far ahead
+
+    def _forecast_at(self, tau: float) -> float:
+        return self.last
+
+    def _predict_series_at(self, series: Series, tau: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self._predict_series(series)
 
     def _predict_series(self, series: Series) -> NDArray[np.float64]:
         # forward fill: index of the latest non-NaN frame at or before each n (-1 before any)
