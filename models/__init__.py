@@ -34,6 +34,7 @@ from models.mapping import (
     RidgeMapping,
     compare_mappings,
 )
+from models.multihorizon import MultiHorizonEncoderPredictor, nearest_trained
 from models.paper import PaperPipeline, fit_paper_pipeline
 from models.pipeline import MinMaxScaler, sliding_windows
 from models.presets import ModelKind, Preset, preset_config
@@ -61,6 +62,7 @@ __all__ = [
     "MinMaxScaler",
     "ModelKind",
     "MultiHeadSelfAttention",
+    "MultiHorizonEncoderPredictor",
     "NormPlacement",
     "PaperPipeline",
     "Pooling",
@@ -75,6 +77,7 @@ __all__ = [
     "fill_missing",
     "fit_paper_pipeline",
     "load_checkpoint",
+    "nearest_trained",
     "preset_config",
     "save_checkpoint",
     "sliding_windows",

@@ -74,8 +74,8 @@ class NetworkModel:
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
-        if cls.arch:
-            register_architecture(cls)
+        if cls.__dict__.get("arch"):  # a class that names its own architecture: a subclass that
+            register_architecture(cls)  # inherits the name (a test's variant) must not take it over
 
     # -- to implement ------------------------------------------------------------------------
     def get_params(self) -> dict[str, Any]:

@@ -307,7 +307,7 @@ class EncoderBlock(nn.Module):
 
 
 class EncoderNet(PlannedModule, nn.Module):
-    """The whole network: (B, T, C) scaled windows → (B, 1) scaled ψ[n + m].
+    """The whole network: (B, T, C) scaled windows → (B, outputs) scaled ψ[n + m].
 
     Parameters
     ----------
@@ -316,6 +316,11 @@ class EncoderNet(PlannedModule, nn.Module):
     config : EncoderConfig
     generator : torch.Generator, optional
         Source of the initial weights (Keras initialisers).
+    outputs : int
+        Width of the linear output layer: 1, the paper's (one lookahead m), or M for
+        ``models.multihorizon`` (ψ[n + 1] … ψ[n + M]). Not a field of ``EncoderConfig``: the
+        config is what the paper encoder's checkpoints record and compare, and it stays as it
+        was; with 1 output the weights are drawn exactly as before.
 
     Notes
     -----
@@ -335,10 +340,12 @@ class EncoderNet(PlannedModule, nn.Module):
 
     def __init__(
         self, window: int, config: EncoderConfig | None = None,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | None = None, outputs: int = 1,
     ) -> None:
         super().__init__()
         cfg = config or EncoderConfig()
+        if isinstance(outputs, bool) or int(outputs) != outputs or outputs < 1:
+            raise ValueError(f"EncoderNet: outputs must be an integer >= 1, got {outputs!r}")
         self.window, self.config = int(window), cfg
         self.blocks = nn.ModuleList([EncoderBlock(cfg) for _ in range(cfg.num_blocks)])
         width = self.window if cfg.pooling is Pooling.CHANNELS else cfg.channels
@@ -348,7 +355,7 @@ class EncoderNet(PlannedModule, nn.Module):
             width = units
         self.hidden = nn.ModuleList(hidden)
         self.head_dropout = nn.Dropout(cfg.mlp_dropout)
-        self.out = nn.Linear(width, 1)  # linear output: regression
+        self.out = nn.Linear(width, int(outputs))  # linear output: regression, one value per lookahead
         self._plan: tuple[tuple[torch.Tensor, ...], tuple[int, ...], tuple[Any, ...]] | None = None
         #: In training mode, a univariate net runs :meth:`forward_collapsed` instead of the
         #: modules (``EncoderPredictor`` sets it for step-budgeted trainings).
@@ -381,7 +388,7 @@ class EncoderNet(PlannedModule, nn.Module):
         x = self.pool(self.encode(x))  # (B, T) or (B, C)
         for lin in self.hidden:
             x = self.head_dropout(F.relu(lin(x)))  # (B, units)
-        return self.out(x)  # (B, 1)
+        return self.out(x)  # (B, outputs)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.training and self.collapsed_training and self.config.channels == 1:
@@ -414,7 +421,7 @@ class EncoderNet(PlannedModule, nn.Module):
         projections and the layer norms' γ, whose gradient there is zero up to rounding, get
         none here.
 
-        Shapes: x (B, T, 1) → (B, 1).
+        Shapes: x (B, T, 1) → (B, outputs).
         """
         if self.config.channels != 1:
             raise ValueError("EncoderNet.forward_collapsed needs a univariate net (channels = 1)")
@@ -449,7 +456,7 @@ class EncoderNet(PlannedModule, nn.Module):
             z = h.mean(dim=1, keepdim=True)  # mean over time: (B, 1)
         for lin in self.hidden:
             z = self.head_dropout(F.relu(lin(z)))  # (B, units)
-        return self.out(z)  # (B, 1)
+        return self.out(z)  # (B, outputs)
 
     # -- inference plan (eval, C = 1) ----------------------------------------------------------
     def _plannable(self) -> bool:
@@ -528,7 +535,7 @@ class EncoderNet(PlannedModule, nn.Module):
             x = x.view(B, T).mean(dim=1, keepdim=True)  # mean over time: (B, 1)
         for w, c in head:
             x = torch.relu(torch.addmm(c, x, w))  # (B, units)
-        return torch.addmm(bo, x, wo)  # (B, 1)
+        return torch.addmm(bo, x, wo)  # (B, outputs)
 
 
 @functools.lru_cache(maxsize=64)
@@ -741,15 +748,21 @@ class EncoderPredictor(NetworkModel, BasePredictor):
 
     def _predict_windows(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
         """ψ̂ of filled, unscaled windows, shape (W, r) -> (W,) rad, with the current weights."""
-        net = self._check_net()
         xs = self.x_scaler_.transform(w).astype(np.float32)  # type: ignore[union-attr]  # (W, r)
-        pred = np.empty(w.shape[0], dtype=np.float64)
-        net.eval()
+        return self.y_scaler_.inverse_transform(self._forward_scaled(xs)[:, 0])  # type: ignore[union-attr]
+
+    def _forward_scaled(self, xs: NDArray[np.float32]) -> NDArray[np.float64]:
+        """The net's scaled outputs for scaled windows, (W, r) -> (W, outputs), through torch in
+        batches of ``batch_size`` (eval mode)."""
+        net = self._check_net()
+        if net.training:
+            net.eval()
+        out = np.empty((xs.shape[0], net.out.out_features), dtype=np.float64)  # type: ignore[union-attr]
         with torch.inference_mode():
             for a in range(0, xs.shape[0], self.batch_size):
-                xb = torch.from_numpy(xs[a : a + self.batch_size]).unsqueeze(-1)  # (B, r, 1)
-                pred[a : a + xb.shape[0]] = net(xb)[:, 0].double().numpy()  # (B,)
-        return self.y_scaler_.inverse_transform(pred)  # type: ignore[union-attr]
+                xb = torch.from_numpy(xs[a : a + self.batch_size]).unsqueeze(-1)  # (B, r) -> (B, r, 1)
+                out[a : a + xb.shape[0]] = net(xb).double().numpy()  # (B, outputs)
+        return out
 
     def _summary_extra(self) -> dict[str, Any]:
         return {"val_mse": self.val_mse_, "val_mse_persistence": self.val_mse_persistence_}
@@ -767,6 +780,16 @@ class EncoderPredictor(NetworkModel, BasePredictor):
             self._mn, self._scale = float(sc.min_), float(sc.scale_)  # type: ignore[arg-type]
 
     def _step(self, z: float | ArrayLike) -> float:
+        window = self._push(z)
+        if window is None:  # nothing observed yet
+            return math.nan
+        y = self.net_.numpy_plan()(window)  # type: ignore[union-attr]
+        return y * self._scale + self._mn
+
+    def _push(self, z: float | ArrayLike) -> NDArray[np.float64] | None:
+        """Take one observation into the ring buffer (forward fill, first-observation padding);
+        return the window of the last r filled, scaled values, oldest first (a view into the
+        buffer), or None while no finite observation has been seen."""
         try:
             z = float(z)  # type: ignore[arg-type]
         except TypeError:  # a one-element array
@@ -774,48 +797,53 @@ class EncoderPredictor(NetworkModel, BasePredictor):
             if a.size != 1:
                 raise ValueError(f"{self.name}.step takes one value per frame, got shape {np.shape(z)}") from None
             z = float(a[0])
-        mn, scale = self._mn, self._scale
         if math.isfinite(z):
-            v = (z - mn) / scale
+            v = (z - self._mn) / self._scale
             if not self._seen:  # earlier frames of the window take the first observation
                 self._buf[:] = v
                 self._seen = True
             self._last = v
         elif not self._seen:
-            return math.nan
+            return None
         else:
             v = self._last  # forward fill
         r, i = self.window, self._pos
         self._buf[i] = v
         self._buf[i + r] = v
         self._pos = i = (i + 1) % r
-        y = self.net_.numpy_plan()(self._buf[i : i + r])  # type: ignore[union-attr]  # oldest first
-        return y * scale + mn
+        return self._buf[i : i + r]  # oldest first
 
     def _predict_series(self, series: Series) -> NDArray[np.float64]:
         self._reset()
-        net = self._check_net()
         z = series.z[:, 0]
         out = np.full(len(series), np.nan)
-        filled, seen = fill_missing(z)
-        if not seen.any():
+        forward = self._series_forward(z)
+        if forward is None:
             return out
-        r = self.window
-        padded = np.concatenate([np.full(r - 1, filled[0]), filled])  # before the start: first
-        w, _ = sliding_windows(padded, r, 0)  # (N, r), window ending at each frame
-        xs = self.x_scaler_.transform(w).astype(np.float32)  # type: ignore[union-attr]
-        pred = np.empty(len(series), dtype=np.float64)
-        if net.training:
-            net.eval()
-        with torch.inference_mode():
-            for a in range(0, xs.shape[0], self.batch_size):
-                xb = torch.from_numpy(xs[a : a + self.batch_size]).unsqueeze(-1)  # (B, T, 1)
-                pred[a : a + xb.shape[0]] = net(xb)[:, 0].double().numpy()  # (B,)
-        pred = self.y_scaler_.inverse_transform(pred)  # type: ignore[union-attr]
+        scaled, _, seen = forward
+        pred = self.y_scaler_.inverse_transform(scaled[:, 0])  # type: ignore[union-attr]
         out[seen] = pred[seen]
         # leave the per-session state as after the last frame (interface contract)
         self._replay_state(z)
         return out
+
+    def _series_forward(
+        self, z: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]] | None:
+        """The windows ``step`` would see at each frame of ``z`` (N,), through torch in batches.
+
+        Returns (scaled outputs (N, outputs), filled observations (N,) rad, seen (N,)), or None
+        when ``z`` holds no finite observation.
+        """
+        self._check_net()
+        filled, seen = fill_missing(z)
+        if not seen.any():
+            return None
+        r = self.window
+        padded = np.concatenate([np.full(r - 1, filled[0]), filled])  # before the start: first
+        w, _ = sliding_windows(padded, r, 0)  # (N, r), window ending at each frame
+        xs = self.x_scaler_.transform(w).astype(np.float32)  # type: ignore[union-attr]
+        return self._forward_scaled(xs), filled, seen
 
     def _replay_state(self, z: NDArray[np.float64]) -> None:
         """Set the ring buffer as a step loop over ``z`` would leave it (no forward passes)."""

@@ -190,11 +190,14 @@ class EncoderPlan:
     """An ``EncoderNet`` (eval mode) as a numpy function of one window.
 
     Call it with the window, shape (T,) for C = 1 or (T, C), scaled as the network's input;
-    it returns the network's (scaled) output as a float.
+    it returns the network's (scaled) output as a float. A net of several outputs (the
+    multi-horizon head, ``models.multihorizon``) is called through :meth:`vector`, which
+    returns all of them; calling such a plan raises ``ValueError`` rather than give one.
     """
 
     def __init__(self, net: Any) -> None:
         cfg = net.config  # (its enums read by value: this module imports no model)
+        self.outputs = int(net.out.out_features)
         self.channels = int(cfg.channels)
         self.window = int(net.window)
         self.pool_time = cfg.pooling.value == "time"
@@ -212,9 +215,22 @@ class EncoderPlan:
             self._blocks = [_FullBlock(b, pre) for b in net.blocks]
             self._head = head
             self._call = self._full
+        if self.outputs != 1:
+            self._call = self._not_one
 
     def __call__(self, x: NDArray[Any]) -> float:
         return self._call(x)
+
+    def vector(self, x: NDArray[Any]) -> NDArray[np.float64]:
+        """Every (scaled) output of the network for one window, shape (outputs,), a new array."""
+        if self.channels != 1:
+            return self._head(self._pooled_full(x))
+        if self.pool_time:
+            return self._head(np.array([x.mean(dtype=np.float64)]))
+        return self._head(x)  # head(x + K), K folded into its first bias
+
+    def _not_one(self, x: NDArray[Any]) -> float:
+        raise ValueError(f"this EncoderPlan has {self.outputs} outputs: call plan.vector(x) for them")
 
     def _univariate_channels(self, x: NDArray[Any]) -> float:
         return float(self._head(x)[0])  # head(x + K), K folded into its first bias
@@ -223,11 +239,14 @@ class EncoderPlan:
         return float(self._head(np.array([x.mean(dtype=np.float64)]))[0])
 
     def _full(self, x: NDArray[Any]) -> float:
+        return float(self._head(self._pooled_full(x))[0])
+
+    def _pooled_full(self, x: NDArray[Any]) -> NDArray[np.float64]:
+        """C > 1: the blocks in full, then the pooling: (T, C) -> (C,) or (T,)."""
         h = np.asarray(x, dtype=np.float64).reshape(self.window, self.channels)  # (T, C)
         for blk in self._blocks:
             h = blk(h)
-        z = h.mean(axis=0) if self.pool_time else h.mean(axis=1)  # (C,) or (T,)
-        return float(self._head(z)[0])
+        return h.mean(axis=0) if self.pool_time else h.mean(axis=1)  # (C,) or (T,)
 
 
 def _univariate_block_constant(b: Any, pre: bool) -> float:

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["MinMaxScaler", "sliding_windows"]
+__all__ = ["MinMaxScaler", "sliding_targets", "sliding_windows"]
 
 
 def sliding_windows(
@@ -61,6 +61,40 @@ def sliding_windows(
     windows = v[::stride]
     targets = a[r - 1 + m :: stride][: windows.shape[0]]
     return windows, targets
+
+
+def sliding_targets(x: ArrayLike, r: int, horizons: int, stride: int = 1) -> NDArray[np.float64]:
+    """The targets x[n + 1], …, x[n + M] of the windows of ``sliding_windows(x, r, M, stride)``.
+
+    Parameters
+    ----------
+    x : array_like, shape (N,)
+        The series.
+    r : int
+        Window length (≥ 1); window s ends at frame n = s + r − 1.
+    horizons : int
+        M ≥ 1, the furthest lookahead: only windows whose M targets all exist are kept, the
+        windows ``sliding_windows(x, r, M, stride)`` returns.
+    stride : int
+        Step between window starts (≥ 1).
+
+    Returns
+    -------
+    ndarray, shape (W, M)
+        Row i (the window starting at s = i·stride), column k − 1: ``x[s + r - 1 + k]`` (a
+        read-only view into ``x``); column m − 1 equals the targets of
+        ``sliding_windows(x, r, m, stride)`` on the same windows.
+    """
+    if int(horizons) != horizons or horizons < 1:
+        raise ValueError(f"horizons M must be an integer >= 1, got {horizons}")
+    windows, _ = sliding_windows(x, r, int(horizons), stride)  # checks r, stride and x
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != 1:
+        raise ValueError(f"sliding_targets takes one series, shape (N,), got {a.shape}")
+    if windows.shape[0] == 0:
+        return np.empty((0, int(horizons)))
+    v = sliding_window_view(a[int(r) :], int(horizons))  # (N - r - M + 1, M): x[s + r + k - 1]
+    return v[::stride][: windows.shape[0]]
 
 
 @dataclass
