@@ -25,7 +25,7 @@ try:  # Python >= 3.11
 except ImportError:  # pragma: no cover - Python 3.10
     from typing_extensions import Self
 
-__all__ = ["FilterTrace", "SavedAsFilterFile", "check_lookahead", "register_filter_file"]
+__all__ = ["FilterTrace", "SavedAsFilterFile", "check_lookahead", "forecast_plans", "register_filter_file"]
 
 
 def check_lookahead(lookahead: object, name: str) -> int:
@@ -39,6 +39,22 @@ def check_lookahead(lookahead: object, name: str) -> int:
     if isinstance(lookahead, bool) or not isinstance(lookahead, numbers.Integral) or lookahead < 0:
         raise ValueError(f"{name}: lookahead must be an integer >= 0 (frames), got {lookahead!r}")
     return int(lookahead)
+
+
+def forecast_plans(horizon: Callable[[float], Any], tau: NDArray[np.float64] | None, n: int) -> list[Any]:
+    """Each frame's forecast plan for the horizons ``tau`` (s), made by ``horizon`` once per
+    distinct value (a run's delays repeat); None for all ``n`` frames without horizons (the
+    lookahead's own plan)."""
+    if tau is None:
+        return [None] * n
+    plans: dict[float, Any] = {}
+    out = []
+    for t in tau.tolist():
+        plan = plans.get(t)
+        if plan is None:
+            plan = plans[t] = horizon(t)
+        out.append(plan)
+    return out
 
 
 @dataclass(frozen=True)

@@ -57,7 +57,7 @@ from filterpy.kalman import predict as kf_predict
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import expit, logit
 
-from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead
+from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead, forecast_plans
 from estimators._fast import (
     LIKELIHOOD_FLOOR,
     Chain,
@@ -938,19 +938,7 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
         return [tuple(row) for row in series.z.tolist()]
 
     def _plans(self, tau: NDArray[np.float64] | None, n: int) -> list:
-        """Each frame's forecast plan for the horizons ``tau`` (s), computed once per distinct
-        value; None for every frame without horizons (the lookahead)."""
-        if tau is None:
-            return [None] * n
-        horizon = self._engine.horizon
-        plans: dict[float, Any] = {}
-        out = []
-        for t in tau.tolist():
-            plan = plans.get(t)
-            if plan is None:
-                plan = plans[t] = horizon(t)
-            out.append(plan)
-        return out
+        return forecast_plans(self._engine.horizon, tau, n)
 
     def _predict_series(self, series: Series) -> NDArray[np.float64]:
         engine = self._engine

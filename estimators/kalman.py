@@ -74,7 +74,7 @@ from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as kf_predict
 from numpy.typing import ArrayLike, NDArray
 
-from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead
+from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead, forecast_plans
 from estimators._fast import FastKalman, Horizons, pack_f, pack_q, pack_state, unpack_state
 from estimators._fitting import (
     FORECAST_EVALS,
@@ -1006,19 +1006,7 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
         return series.z[:, 0].tolist() if self.n_streams == 1 else series.z.tolist()
 
     def _plans(self, tau: NDArray[np.float64] | None, n: int) -> list:
-        """Each frame's forecast plan for the horizons ``tau`` (s), computed once per distinct
-        value; None for every frame without horizons (the lookahead)."""
-        if tau is None:
-            return [None] * n
-        horizon = self._engine.horizon
-        plans: dict[float, Any] = {}
-        out = []
-        for t in tau.tolist():
-            plan = plans.get(t)
-            if plan is None:
-                plan = plans[t] = horizon(t)
-            out.append(plan)
-        return out
+        return forecast_plans(self._engine.horizon, tau, n)
 
     def _predict_series(self, series: Series) -> NDArray[np.float64]:
         engine = self._engine
