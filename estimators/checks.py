@@ -33,6 +33,12 @@ predictor. The promises (the values of :class:`Promise`):
     ``fit`` learns nothing.
 ``variance``
     With ``gives_variance``: ``forecast_variance`` is finite and > 0 after every step.
+``horizon``
+    With ``takes_horizon``: a horizon of m frames (m·dt s) everywhere gives what the lookahead
+    gives; ``predict_series(series, horizons)`` equals the ``step(z, horizon=…)`` loop with the
+    same varying horizons; ``forecast_at(m·dt)`` after a step equals that step's answer; a
+    refused horizon (negative, NaN, ±inf) raises ``ValueError`` naming the predictor and leaves
+    the state as it was. Without it, ``step(z, horizon=…)`` raises ``NotImplementedError``.
 ``save_load``
     Where the predictor has ``save``: ``estimators.load_predictor`` and the class's own ``load``
     give a new predictor of the same class, name, lookahead and parameters, in the state after
@@ -76,6 +82,7 @@ class Promise(str, enum.Enum):
     MISSING = "missing"
     REFUSED = "refused"
     VARIANCE = "variance"
+    HORIZON = "horizon"
     SAVE_LOAD = "save_load"
 
 
@@ -543,6 +550,49 @@ class _Checker:
                 raise self.fail(P, f"forecast_variance after the step at frame {n} is {var!r}, not a finite float > 0")
         return None
 
+    def horizon(self) -> str | None:
+        P = Promise.HORIZON
+        pred = self.fitted()
+        rows = _rows(self.series, self.k)
+        if not getattr(self.original, "takes_horizon", False):
+            try:
+                pred.step(rows[0], horizon=0.1)
+            except NotImplementedError:
+                return "it declares takes_horizon = False"
+            raise self.fail(P, "step(z, horizon=0.1) without takes_horizon did not raise NotImplementedError")
+        n, dt, m = len(self.series), self.series.dt, int(pred.lookahead)
+        self.agree(
+            P,
+            pred.predict_series(self.series, np.full(n, m * dt)),
+            pred.predict_series(self.series),
+            f"predict_series with every horizon {m} frames ({m * dt:.6g} s) differs from the lookahead's",
+        )
+        # varying horizons, whole frames, fractions and 0 among them: the batch equals the loop
+        h = np.random.default_rng(7).uniform(0.0, (m + 2) * dt, n)
+        h[::4], h[1::7] = m * dt, 0.0
+        out = pred.predict_series(self.series, h)
+        pred.reset()
+        loop = np.array([pred.step(v, horizon=float(hn)) for v, hn in zip(rows, h)], dtype=np.float64)
+        self.agree(P, out, loop, "predict_series(series, horizons) differs from the step loop with the same horizons")
+        if callable(getattr(pred, "forecast_at", None)):
+            pred.reset()
+            for k, v in enumerate(rows):
+                y, f = pred.step(v), pred.forecast_at(m * dt)
+                if not _same(y, f, self.atol):
+                    raise self.fail(P, f"forecast_at({m * dt:.6g}) after frame {k} is {f!r}, step gave {y!r}")
+        # a refused horizon changes nothing: the steps after it equal a predictor never sent it
+        ref, pred = self.fitted(), self.fitted()
+        ref.reset(), pred.reset()
+        half = len(rows) // 2
+        self.loop(ref, Series(self.series.t[:half], self.series.z[:half], self.series.streams, name="first half"))
+        self.loop(pred, Series(self.series.t[:half], self.series.z[:half], self.series.streams, name="first half"))
+        z = 0.123 if self.k == 1 else (0.123,) * self.k  # a value the steps after never see
+        for bad in (-dt, math.nan, math.inf):
+            self.refuses(P, f"step(z, horizon={bad!r})", ValueError, pred.step, z, bad)
+        rest = Series(self.series.t[half:], self.series.z[half:], self.series.streams, name="second half")
+        self.agree(P, self.loop(pred, rest), self.loop(ref, rest), "the steps after a refused horizon differ", atol=0.0)
+        return None
+
     def save_load(self) -> str | None:
         P = Promise.SAVE_LOAD
         if not callable(getattr(self.original, "save", None)):
@@ -610,6 +660,7 @@ class _Checker:
             Promise.MISSING: self.missing,
             Promise.REFUSED: self.refused,
             Promise.VARIANCE: self.variance,
+            Promise.HORIZON: self.horizon,
             Promise.SAVE_LOAD: self.save_load,
         }
         return [(p.value, self._guarded(p, runs[p])) for p in Promise]

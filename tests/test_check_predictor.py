@@ -124,13 +124,18 @@ def test_every_registry_model_keeps_the_predictor_contract(contract: Any, key: s
     reason = checks[promise]()
     if reason is not None:
         # every model of the registry checks its observations, handles NaN and can be saved: the
-        # one promise that may not apply is the forecast variance, which only filters give
-        assert promise == Promise.VARIANCE.value and not checks["pred"].gives_variance, reason
+        # promises that may not apply are the forecast variance and horizons in seconds, which
+        # only the filters give (the paper's networks are trained for one m)
+        pred = checks["pred"]
+        may_skip = {Promise.VARIANCE.value: pred.gives_variance, Promise.HORIZON.value: pred.takes_horizon}
+        assert promise in may_skip and not may_skip[promise], reason
         pytest.skip(reason)
 
 
 # == 2. mutation checks: a broken predictor fails at the promise it breaks ==========================
 TAG = "teleop-intent-test-smoother/1"
+#: rad/s: how the Smoother's forecast moves with the horizon.
+DRIFT = 0.5
 
 
 class Smoother(BasePredictor):
@@ -144,6 +149,7 @@ class Smoother(BasePredictor):
 
     requires_fit = True
     checks_observations = True
+    takes_horizon = True  # τ s ahead: the m-frame forecast plus DRIFT · (τ − m·dt)
 
     def __init__(self, alpha: float = 0.3, lookahead: int = 1, name: str = "Smoother") -> None:
         self.alpha, self.lookahead, self.name = alpha, lookahead, name
@@ -152,6 +158,21 @@ class Smoother(BasePredictor):
     def _fit(self, train: list[Series], val: list[Series] | None) -> None:
         d = np.concatenate([s.psi - s.z[:, 0] for s in train])
         self.offset_ = float(np.nanmean(d))
+        self.dt_ = train[0].dt
+
+    def _ahead(self, tau: Any) -> Any:
+        # frames beyond the lookahead, snapped to 0 within 1e-9 of a frame as the filters snap
+        extra = np.asarray(tau) / self.dt_ - self.lookahead
+        return DRIFT * self.dt_ * np.where(np.abs(extra) < 1e-9, 0.0, extra)
+
+    def _step_at(self, z: Any, tau: float) -> float:
+        return self._step(z) + float(self._ahead(tau))
+
+    def _forecast_at(self, tau: float) -> float:
+        return self._s + self.offset_ + float(self._ahead(tau))
+
+    def _predict_series_at(self, series: Series, tau: np.ndarray) -> np.ndarray:
+        return self._predict_series(series) + self._ahead(tau)
 
     def _reset(self) -> None:
         self._s, self._n = math.nan, 0
@@ -273,6 +294,26 @@ class RefusedSeriesChangesTheState(Smoother):
         return super().predict_series(series)
 
 
+class SeriesIgnoresTheHorizons(Smoother):
+    def _predict_series_at(self, series: Series, tau: np.ndarray) -> np.ndarray:
+        return self._predict_series(series)  # the lookahead's forecast, whatever the horizons
+
+
+class RefusedHorizonChangesTheState(Smoother):
+    def step(self, z: Any, horizon: Any = None) -> float:
+        # takes the observation before the base class checks the horizon: it sticks on a refusal
+        if horizon is not None and self._fitted and type(z) is float and z == z:
+            self._update(z)
+            self._taken = True
+        return super().step(z, horizon)
+
+    def _step(self, z: Any) -> float:
+        if getattr(self, "_taken", False):
+            self._taken = False
+            return self._s + self.offset_
+        return super()._step(z)
+
+
 class RefusalWithoutName(Smoother):
     def step(self, z: Any) -> float:
         try:
@@ -322,7 +363,8 @@ MUTANTS: dict[str, type[Smoother]] = {
         Smoother, FitReturnsNone, StepsWithoutNotFittedError, PredictsUnfitted, ResetKeepsTheState,
         FitLeavesTheState, SeriesDisagreesWithStep, SeriesLeavesNoState,
         NaNPoisonsTheState, RefusalChangesTheState, RefusedSeriesChangesTheState, RefusalWithoutName,
-        NegativeVariance, SaveLosesAlpha, SaveLosesTheFit, SaveLosesTheName,
+        NegativeVariance, SeriesIgnoresTheHorizons, RefusedHorizonChangesTheState, SaveLosesAlpha,
+        SaveLosesTheFit, SaveLosesTheName,
     )
 }  # fmt: skip
 
@@ -340,6 +382,8 @@ BROKEN = [
     (RefusedSeriesChangesTheState, Promise.REFUSED, "after a refused predict_series"),
     (RefusalWithoutName, Promise.REFUSED, "without naming 'mine'"),
     (NegativeVariance, Promise.VARIANCE, "not a finite float > 0"),
+    (SeriesIgnoresTheHorizons, Promise.HORIZON, "differs from the step loop with the same horizons"),
+    (RefusedHorizonChangesTheState, Promise.HORIZON, "the steps after a refused horizon differ"),
     (SaveLosesAlpha, Promise.SAVE_LOAD, "its step at frame"),
     (SaveLosesTheFit, Promise.SAVE_LOAD, "its step at frame"),
     (SaveLosesTheName, Promise.SAVE_LOAD, "parameter 'name' is 'Smoother', the saved predictor's 'mine'"),
