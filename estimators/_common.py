@@ -25,7 +25,9 @@ try:  # Python >= 3.11
 except ImportError:  # pragma: no cover - Python 3.10
     from typing_extensions import Self
 
-__all__ = ["FilterTrace", "SavedAsFilterFile", "check_lookahead", "forecast_plans", "register_filter_file"]
+__all__ = [
+    "EngineForecasts", "FilterTrace", "SavedAsFilterFile", "check_lookahead", "forecast_plans", "register_filter_file",
+]  # fmt: skip
 
 
 def check_lookahead(lookahead: object, name: str) -> int:
@@ -55,6 +57,25 @@ def forecast_plans(horizon: Callable[[float], Any], tau: NDArray[np.float64] | N
             plan = plans[t] = horizon(t)
         out.append(plan)
     return out
+
+
+class EngineForecasts:
+    """The horizon hooks of a filter whose ``_engine`` (fast or filterpy) makes a forecast plan
+    for a horizon (``horizon(tau)``) and forecasts by it (``forecast_at(plan)`` → mean, variance):
+    the Kalman and the IMM predictors share them."""
+
+    _engine: Any
+
+    def _forecast_at(self, tau: float) -> float:
+        engine = self._engine
+        return engine.forecast_at(engine.horizon(tau))[0]
+
+    def _forecast_variance_at(self, tau: float) -> float:
+        engine = self._engine
+        return engine.forecast_at(engine.horizon(tau))[1]
+
+    def _plans(self, tau: NDArray[np.float64] | None, n: int) -> list[Any]:
+        return forecast_plans(self._engine.horizon, tau, n)
 
 
 @dataclass(frozen=True)

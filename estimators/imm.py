@@ -57,7 +57,7 @@ from filterpy.kalman import predict as kf_predict
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import expit, logit
 
-from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead, forecast_plans
+from estimators._common import EngineForecasts, FilterTrace, SavedAsFilterFile, check_lookahead
 from estimators._fast import (
     LIKELIHOOD_FLOOR,
     Chain,
@@ -470,7 +470,7 @@ def make_imm_engine(
 
 
 # -- the predictor ------------------------------------------------------------------------------
-class IMMPredictor(SavedAsFilterFile, BasePredictor):
+class IMMPredictor(SavedAsFilterFile, EngineForecasts, BasePredictor):
     """ψ̂[n + m] from an IMM of hold / move / accelerate modes (or the damped IMM's hold / damped /
     move, ``IMMConfig.damped()``); gives the mode probabilities.
 
@@ -925,20 +925,9 @@ class IMMPredictor(SavedAsFilterFile, BasePredictor):
         zs = (float(z),) if self.n_streams == 1 else z  # type: ignore[arg-type]
         return engine.step(zs, engine.horizon(tau))  # type: ignore[arg-type]
 
-    def _forecast_at(self, tau: float) -> float:
-        engine = self._engine
-        return engine.forecast_at(engine.horizon(tau))[0]
-
-    def _forecast_variance_at(self, tau: float) -> float:
-        engine = self._engine
-        return engine.forecast_at(engine.horizon(tau))[1]
-
     def _rows(self, series: Series) -> list:
         # one tuple of Python floats per frame, as step() builds it
         return [tuple(row) for row in series.z.tolist()]
-
-    def _plans(self, tau: NDArray[np.float64] | None, n: int) -> list:
-        return forecast_plans(self._engine.horizon, tau, n)
 
     def _predict_series(self, series: Series) -> NDArray[np.float64]:
         engine = self._engine

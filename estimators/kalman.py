@@ -74,7 +74,7 @@ from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as kf_predict
 from numpy.typing import ArrayLike, NDArray
 
-from estimators._common import FilterTrace, SavedAsFilterFile, check_lookahead, forecast_plans
+from estimators._common import EngineForecasts, FilterTrace, SavedAsFilterFile, check_lookahead
 from estimators._fast import FastKalman, Horizons, pack_f, pack_q, pack_state, unpack_state
 from estimators._fitting import (
     FORECAST_EVALS,
@@ -674,7 +674,7 @@ def forecast_summary(found: ForecastFit) -> dict[str, Any]:
 MIN_FORECAST_PAIRS = 50
 
 
-class KalmanPredictor(SavedAsFilterFile, BasePredictor):
+class KalmanPredictor(SavedAsFilterFile, EngineForecasts, BasePredictor):
     """ψ̂[n + m] from a Kalman filter with a constant-velocity, constant-acceleration or damped model.
 
     Parameters
@@ -993,20 +993,9 @@ class KalmanPredictor(SavedAsFilterFile, BasePredictor):
             return engine.step1(float(z), engine.horizon(tau))  # type: ignore[arg-type]
         return engine.step(z, engine.horizon(tau))  # type: ignore[arg-type]
 
-    def _forecast_at(self, tau: float) -> float:
-        engine = self._engine
-        return engine.forecast_at(engine.horizon(tau))[0]
-
-    def _forecast_variance_at(self, tau: float) -> float:
-        engine = self._engine
-        return engine.forecast_at(engine.horizon(tau))[1]
-
     def _rows(self, series: Series) -> list:
         # Python floats, as step() converts them, so the loop below equals a loop of step()
         return series.z[:, 0].tolist() if self.n_streams == 1 else series.z.tolist()
-
-    def _plans(self, tau: NDArray[np.float64] | None, n: int) -> list:
-        return forecast_plans(self._engine.horizon, tau, n)
 
     def _predict_series(self, series: Series) -> NDArray[np.float64]:
         engine = self._engine
