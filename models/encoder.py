@@ -719,25 +719,7 @@ class EncoderPredictor(NetworkModel, BasePredictor):
         return np.concatenate(xs), np.concatenate(ys)
 
     def _fit(self, train: list[Series], val: list[Series] | None) -> None:
-        x, y = self._windows(train)
-        if x.shape[0] == 0:
-            raise ValueError(
-                f"{self.name}: no training window (each needs {self.window} + {self.lookahead}"
-                " frames, a finite target and an observation before its end)"
-            )
-        xv = yv = None
-        if val:
-            xv, yv = self._windows(val)
-            if xv.shape[0] == 0:
-                xv = yv = None
-        data = TrainData(
-            x[..., None],  # (W, r) -> (W, r, 1)
-            y[:, None],  # (W,) -> (W, 1)
-            None if xv is None else xv[..., None],  # (Wv, r) -> (Wv, r, 1)
-            None if yv is None else yv[:, None],  # (Wv,) -> (Wv, 1)
-            scaling=ScalingMode.SHARED,
-        )
-        self._fit_net(data)
+        xv, yv = self._fit_windows(train, val, f"{self.window} + {self.lookahead} frames, a finite target")
         self.val_mse_ = self.val_mse_persistence_ = None
         if xv is not None and yv is not None:
             err = self._predict_windows(xv) - yv  # (Wv,) rad
@@ -745,6 +727,34 @@ class EncoderPredictor(NetworkModel, BasePredictor):
             # persistence: a window is forward-filled, so its last value is the last finite
             # observation at or before its end
             self.val_mse_persistence_ = float(np.mean((xv[:, -1] - yv) ** 2))
+
+    def _fit_windows(
+        self, train: list[Series], val: list[Series] | None, needs: str
+    ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
+        """Train on the windows of ``train`` (early stopping on ``val``'s); return the validation
+        windows and targets (None where there are none). ``needs`` says what a window needs, for
+        the error when there is none. Targets are (W,) for one output, (W, M) for M."""
+        x, y = self._windows(train)
+        if x.shape[0] == 0:
+            raise ValueError(f"{self.name}: no training window (each needs {needs} and an observation before its end)")
+        xv = yv = None
+        if val:
+            xv, yv = self._windows(val)
+            if xv.shape[0] == 0:
+                xv = yv = None
+
+        def columns(a: NDArray[np.float64]) -> NDArray[np.float64]:
+            return a if a.ndim == 2 else a[:, None]  # (W,) -> (W, 1)
+
+        data = TrainData(
+            x[..., None],  # (W, r) -> (W, r, 1)
+            columns(y),
+            None if xv is None else xv[..., None],  # (Wv, r) -> (Wv, r, 1)
+            None if yv is None else columns(yv),
+            scaling=ScalingMode.SHARED,
+        )
+        self._fit_net(data)
+        return xv, yv
 
     def _predict_windows(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
         """ψ̂ of filled, unscaled windows, shape (W, r) -> (W,) rad, with the current weights."""

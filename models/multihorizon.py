@@ -48,7 +48,6 @@ from estimators.interface import Series
 from estimators.saving import config_from_dict, config_to_dict
 from models.encoder import EncoderConfig, EncoderNet, EncoderPredictor, fill_missing
 from models.pipeline import sliding_targets, sliding_windows
-from models.training import ScalingMode, TrainData
 
 __all__ = ["MultiHorizonEncoderPredictor", "nearest_trained"]
 
@@ -292,25 +291,7 @@ class MultiHorizonEncoderPredictor(EncoderPredictor):
 
     def _fit(self, train: list[Series], val: list[Series] | None) -> None:
         self._check_rate([*train, *(val or [])])
-        x, y = self._windows(train)
-        if x.shape[0] == 0:
-            raise ValueError(
-                f"{self.name}: no training window (each needs {self.window} + {self.max_lookahead}"
-                " frames, M finite targets and an observation before its end)"
-            )
-        xv = yv = None
-        if val:
-            xv, yv = self._windows(val)
-            if xv.shape[0] == 0:
-                xv = yv = None
-        data = TrainData(
-            x[..., None],  # (W, r) -> (W, r, 1)
-            y,  # (W, M)
-            None if xv is None else xv[..., None],  # (Wv, r) -> (Wv, r, 1)
-            yv,  # (Wv, M)
-            scaling=ScalingMode.SHARED,
-        )
-        self._fit_net(data)
+        xv, yv = self._fit_windows(train, val, f"{self.window} + {self.max_lookahead} frames, M finite targets")
         self.val_mse_ = self.val_mse_persistence_ = None
         self.val_mse_by_horizon_ = self.val_mse_persistence_by_horizon_ = None
         if xv is not None and yv is not None:
