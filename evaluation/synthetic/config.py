@@ -476,25 +476,73 @@ class CorrespondenceConfig:
 class LinkConfig:
     """The delayed 4G link between glove and robot.
 
+    By default each session has one round-trip delay, uniform in ``delay_ms``, and each packet
+    that delay plus a correlated jitter. With ``rtt`` set, each packet's delay comes instead from
+    a measured RTT trace or a parametric RTT model (``evaluation.delay``), and ``delay_ms``,
+    ``jitter_ms`` and ``jitter_tau_s`` are not used.
+
     Attributes
     ----------
     delay_ms : (float, float)
         Round-trip delay of a session, uniform in this range. Default 76–100 ms (the paper's
-        measurement over 4G).
+        measurement over 4G). Not used when ``rtt`` is set.
     jitter_ms : float
         Standard deviation of each packet's delay around the session's, ms (correlated in
-        time; packets may arrive out of order and the robot keeps the newest). Default 4.
+        time; packets may arrive out of order and the robot keeps the newest). Default 4. Not
+        used when ``rtt`` is set.
     jitter_tau_s : float
-        Time constant of the jitter, s. Default 0.3.
+        Time constant of the jitter, s. Default 0.3. Not used when ``rtt`` is set.
+    rtt : str
+        Where each packet's round-trip delay comes from instead. ``""`` (the default): the
+        uniform delay plus jitter above, exactly as without this field. A string whose part
+        before the first ``:`` is ``lognormal``: an ``evaluation.delay.RTTModel`` in
+        ``RTTModel.from_string`` syntax, e.g. ``lognormal:shift=40,median=80,sigma=0.3,
+        p_spike=0.02,spike_median=400,burst=0.7,rho=0.9,step=0.05`` (checked here: a bad one is
+        a ValueError saying what is wrong). Anything else: the path of an RTT trace file, in any
+        format ``evaluation.delay.read_rtt_trace`` reads (a CSV ``t,rtt_ms``, a bare RTT sample,
+        ``ping`` output), relative to the working directory; it is read when the world is
+        simulated (``simulate_dataset`` reads it before any session, so a missing or bad file is
+        its one-line ``TraceError`` naming the file and the line). Each task session's packet
+        delays are then ``evaluation.delay.delays_for_session(source, t, seed=…,
+        session_index=0)`` at the simulation times: the whole round trip (share 1), the trace
+        cycled from a random offset or the model's fresh series, the seed drawn from the
+        session's link stream (``robot.draw_link``). A trace without times (a bare RTT sample)
+        gives one RTT per packet, and so does a model without ``step``: one per simulation step
+        (``WorldConfig.sim_rate_hz``), at which a model's ``rho`` then applies.
     """
 
     delay_ms: tuple[float, float] = (76.0, 100.0)  # ms
     jitter_ms: float = 4.0  # ms, std
     jitter_tau_s: float = 0.3  # s
+    rtt: str = ""  # "": uniform + jitter; "lognormal:…": an RTT model; else an RTT trace file
 
     def __post_init__(self) -> None:
         _range("delay_ms", self.delay_ms, 0.0, 5000.0)
         _check(self.jitter_ms >= 0 and self.jitter_tau_s > 0, "jitter: std >= 0, tau > 0")
+        _check(
+            isinstance(self.rtt, str),
+            f"rtt must be a string ('', an RTT model 'lognormal:…' or a trace file), got {self.rtt!r}",
+        )
+        if not self.rtt:
+            return
+        if self.rtt_is_model:
+            from evaluation.delay import RTTModel  # here only: the default world needs none of it
+
+            try:
+                RTTModel.from_string(self.rtt)
+            except ValueError as exc:
+                raise ValueError(f"rtt: {exc}") from None
+            return
+        _check(
+            bool(self.rtt.strip()) and "\x00" not in self.rtt,
+            f"rtt must be '', an RTT model 'lognormal:…' or the path of an RTT trace file, got {self.rtt!r}",
+        )
+
+    @property
+    def rtt_is_model(self) -> bool:
+        """Whether ``rtt`` is an RTT model string (its part before the first ``:`` is
+        ``lognormal``) rather than a trace file (or ``""``)."""
+        return self.rtt.partition(":")[0].strip().lower() == "lognormal"
 
 
 @dataclass(frozen=True)

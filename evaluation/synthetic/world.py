@@ -9,7 +9,8 @@ A task session, per simulation step (``WorldConfig.sim_rate_hz``) and then per f
    the object to ψ* whatever the rest of the hand does (the coordination of a skilled
    operator, solved by Newton steps on the forward kinematics); read by the glove's encoders;
 3. the robot (``correspondence``, ``robot``): the glove packets, turned into Allegro commands by
-   the world's true correspondence, cross the delayed link; the joints follow with a lag;
+   the world's true correspondence, cross the delayed link (a uniform delay plus jitter, or
+   the delays of an RTT trace or model: ``LinkConfig.rtt``); the joints follow with a lag;
 4. the object (``inhand``): ψ from the fingertips' geometry (Pinocchio FK), compliance lag,
    slip, the session's calibration offset;
 5. the camera (``camera``): frames rendered with OpenCV — with, where the world's camera has
@@ -64,7 +65,7 @@ from evaluation.synthetic.correspondence import GroundTruthMap
 from evaluation.synthetic.glove import Hand
 from evaluation.synthetic.inhand import object_angle
 from evaluation.synthetic.operator import intent_trajectory, random_pose_activations
-from evaluation.synthetic.robot import draw_link, robot_response
+from evaluation.synthetic.robot import LinkSource, draw_link, link_source, robot_response
 from evaluation.synthetic.signals import ou_process
 from kinematics import AllegroHand, grasp_angle
 
@@ -140,6 +141,17 @@ class World:
         self.truth = GroundTruthMap(config.mapping, self.allegro.lower, self.allegro.upper)
         self.dt = 1.0 / config.sim_rate_hz
         self.step = int(round(config.sim_rate_hz / config.fps))  # simulation steps per frame
+
+    @cached_property
+    def rtt_source(self) -> LinkSource | None:
+        """The RTT trace or model of ``config.link.rtt``, read once (None for ``""``).
+
+        Raises
+        ------
+        evaluation.delay.TraceError
+            A trace file that is missing or cannot be used (its message names the file).
+        """
+        return link_source(self.config.link)
 
     # -- the hand's geometry -------------------------------------------------------------------
     def grasp_angle_of_glove(self, glove: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -285,7 +297,7 @@ class World:
         glove = self.hand.read(glove_true, r_glove)  # (n, 11): what each packet carries
 
         # 3. link and robot
-        link = draw_link(cfg.link, n, dt, r_link)
+        link = draw_link(cfg.link, n, dt, r_link, self.rtt_source)
         command = self.truth(glove)  # (n, 16)
         q_true = robot_response(cfg.robot, command, t_sim, link.packet_delay_s,
                                 self.allegro.lower, self.allegro.upper, r_robot)
@@ -354,6 +366,13 @@ class World:
             report(n_frames % 60)
 
         missing = ~np.isfinite(psi_vis)
+        link_meta: dict[str, Any] = {}  # with LinkConfig.rtt: the spread of the packet delays and their source
+        if cfg.link.rtt:
+            link_meta = {
+                "delay_p95_ms": round(float(np.percentile(link.packet_delay_s, 95)) * 1000.0, 3),
+                "delay_max_ms": round(float(np.max(link.packet_delay_s)) * 1000.0, 3),
+                "link_rtt": cfg.link.rtt,
+            }
         meta = {
             "kind": SessionKind.TASK.value,
             "object": obj.name,
@@ -361,6 +380,7 @@ class World:
             "style": style.style.value,
             "delay_ms": round(link.delay_s * 1000.0, 3),
             "delay_jitter_ms": round(float(np.std(link.packet_delay_s)) * 1000.0, 3),
+            **link_meta,
             "calibration_offset_deg": round(math.degrees(offset), 4),
             "no_detection_fraction": round(float(np.mean(missing)), 4),
             "occluded_fraction": round(float(np.mean(fx.occluded > 0)), 4),
@@ -542,6 +562,9 @@ def simulate_dataset(
         raise FileExistsError(
             f"{out_path} exists and is not empty; pass overwrite=True (CLI: --force)"
         )
+
+    if config.link.rtt and not config.link.rtt_is_model:
+        link_source(config.link)  # a bad trace file is said here, not in a worker process
 
     specs = session_specs(config)
     seeds = session_seeds(seed, specs)
