@@ -153,6 +153,18 @@ class TraceError(ValueError):
             where = f"line {row}"
         super().__init__(f"{self.file}: {where}: {message}" if where else f"{self.file}: {message}")
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # picklable (raised in a worker process, it reaches the caller whole): rebuilt from its
+        # message, file and row rather than through __init__, which would format it again
+        return (_rebuilt_trace_error, (self.file, self.row, str(self)))
+
+
+def _rebuilt_trace_error(file: str, row: int | None, text: str) -> TraceError:
+    err = TraceError.__new__(TraceError)
+    ValueError.__init__(err, text)
+    err.file, err.row = file, row
+    return err
+
 
 class TraceKind(enum.Enum):
     """What a trace was read from."""

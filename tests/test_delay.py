@@ -739,3 +739,16 @@ def test_delays_become_targets() -> None:
     d = delays_for_session(tr, t, seed=0, session_index=0)
     np.testing.assert_array_equal(delayed_targets(t, psi, d), aligned_targets(psi, 2))
     assert MAX_RTT_MS == 60_000.0
+
+
+def test_a_trace_error_survives_pickling(tmp_path) -> None:
+    """Raised in a worker process (a Dask or process-pool task), it must reach the caller whole."""
+    import pickle
+
+    f = tmp_path / "bad.csv"
+    f.write_text("t,rtt_ms\n0,80\n0.1,-5\n")
+    with pytest.raises(TraceError) as info:
+        read_rtt_trace(f)
+    back = pickle.loads(pickle.dumps(info.value))
+    assert type(back) is TraceError and str(back) == str(info.value)
+    assert back.file == str(f) and back.row == 3
