@@ -474,6 +474,13 @@ def _run_config(args: argparse.Namespace, file=None):
         kw["models"] = tuple(m.strip() for m in args.models.split(",") if m.strip())
     if args.delay_ms:
         kw["delay_ms"] = _float_list(args.delay_ms, "--delay-ms")
+    for name in ("rtt_time_column", "rtt_column", "rtt_model", "rtt_share", "rtt_align", "error_threshold_deg"):
+        if getattr(args, name, None) is not None:
+            kw[name] = getattr(args, name)
+    if getattr(args, "rtt_trace", None) is not None:
+        kw["rtt_trace"] = str(args.rtt_trace)
+    if kw.get("rtt_trace") is not None and kw.get("rtt_model") is not None:
+        raise CLIError("--rtt-trace and --rtt-model: give one of them (a measured trace or a model)")
     if getattr(args, "split", None) is not None:
         kw["split"] = args.split
     if getattr(args, "folds", None) is not None:
@@ -673,6 +680,33 @@ def _export_info(results) -> dict:
     }
 
 
+def _delay_source(config):
+    """The run's per-frame delays (``--rtt-trace`` / ``--rtt-model``), read and said before anything
+    runs; None without either. A trace that cannot be used is a one-line error naming its row."""
+    from evaluation.delay import TraceError
+    from evaluation.delay_eval import load_delay_source
+
+    try:
+        src = load_delay_source(config)
+    except TraceError as exc:
+        raise CLIError(f"--rtt-trace: {exc}") from None
+    except OSError as exc:
+        raise CLIError(f"--rtt-trace: cannot read {config.rtt_trace}: {exc.strerror or exc}") from None
+    if src is None:
+        return None
+    d = src.describe()
+    if src.kind == "trace":
+        print(f"RTT trace {src.file}: {src.source.summary()}")
+        print(f"  fitted: {d['fitted']}" if d["fitted"] else "  fitted: (no model: the trace has no spread to fit)")
+    else:
+        print(f"RTT model: {d['model']}")
+    q = src.quantiles_ms()
+    share = "the round trip" if src.share == 1.0 else f"{src.share:g} x the RTT"
+    print(f"  delay per frame: {share}, aligned by {src.align}; p50 {q['p50']:.1f} ms, p90 {q['p90']:.1f},"
+          f" p95 {q['p95']:.1f}, p99 {q['p99']:.1f} ms")  # fmt: skip
+    return src
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from evaluation.dataset import load_dataset
     from evaluation.runner import run_benchmark
@@ -681,6 +715,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     _check_out(args.out, args.force)
     if args.export is not None:  # before the run, not after minutes of fitting
         _check_out(args.export, args.force)
+    src = _delay_source(config)
     ds = load_dataset(args.dataset)
     test = load_dataset(args.test) if args.test is not None else None
     progress = _wants_progress(args)
@@ -693,8 +728,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
         def run(folder: Path, resume: bool):
             return run_benchmark(
-                ds, config, test_dataset=test, progress=progress, checkpoints=folder, resume=resume, executor=ex
-            )
+                ds, config, test_dataset=test, progress=progress, checkpoints=folder, resume=resume, executor=ex,
+                delay_source=src,
+            )  # fmt: skip
 
         results = _benchmark(args, folder, run)
     return _finish(results, args, folder, explicit)
@@ -717,6 +753,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _check_out(args.out, args.force)
     if args.export is not None:  # before the run, not after minutes of fitting
         _check_out(args.export, args.force)
+    src = _delay_source(config)
     progress = _wants_progress(args)
     world = file.world if file is not None and file.world is not None else _world_for(config.preset)
     fp = _fingerprint("run", config, world=json.loads(json.dumps(config_to_dict(world))))
@@ -736,7 +773,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             raise KeyboardInterrupt("interrupted while simulating the dataset; nothing was written") from None
         sim_s = time.perf_counter() - t0
-        results = run_benchmark(ds, config, progress=progress, checkpoints=folder, resume=resume, executor=ex)
+        results = run_benchmark(
+            ds, config, progress=progress, checkpoints=folder, resume=resume, executor=ex, delay_source=src
+        )
         results.sections["simulation_s"] = sim_s
         results.wall_s += sim_s
         return results
@@ -880,6 +919,36 @@ def _add_run_options(p: argparse.ArgumentParser, out_default: str, sweep: bool =
     p.add_argument("--lookahead", help="comma-separated lookaheads m in frames (default 1,2,3,5,10)")
     p.add_argument("--models", help="comma-separated model names (Name or Name/stream; default all)")
     p.add_argument("--delay-ms", help="round-trip delays for the delay analysis (default: recorded ones)")
+    g = p.add_argument_group(
+        "time-varying delay",
+        "score every model also at the delay each test frame meets on a real link (docs/delay.md)",
+    )
+    g.add_argument(
+        "--rtt-trace", type=Path, metavar="FILE",
+        help="a measured RTT trace: a CSV/whitespace table with a time and an RTT column (ms unless"
+        " the name says), a JSON list or one column of RTTs, or Linux ping output",
+    )
+    g.add_argument("--rtt-time-column", metavar="NAME", help="the trace's time column (default: found by name)")
+    g.add_argument("--rtt-column", metavar="NAME", help="the trace's RTT column (default: found by name)")
+    g.add_argument(
+        "--rtt-model", metavar="SPEC",
+        help="a delay model instead of a trace, e.g. lognormal:shift=40,median=80,sigma=0.3,p_spike=0.02,"
+        "spike_median=400,burst=0.7 (the line a trace's fit prints)",
+    )
+    g.add_argument(
+        "--rtt-share", type=float, metavar="S",
+        help="part of the RTT the prediction must cover, in (0, 1] (default 1: the round trip, as --delay-ms"
+        " counts it; 0.5: one way)",
+    )
+    g.add_argument(
+        "--rtt-align", choices=["cycle", "wallclock"], default=None,
+        help="cycle (default: the trace from a seeded random offset per test session, repeated) or"
+        " wallclock (by absolute time; the trace and the sessions' start_time must have it)",
+    )
+    g.add_argument(
+        "--error-threshold-deg", type=float, metavar="DEG",
+        help="report the share of frames whose error exceeds this, per delay bin (default 5)",
+    )
     p.add_argument("--device", choices=["cpu", "cuda"], default=None, help="device of the networks (default cpu)")
     p.add_argument(
         "--split", choices=["auto", "time", "session", "cv"], default=None,

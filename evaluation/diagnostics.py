@@ -5,7 +5,9 @@ who may import whom": the diagnostics are the evaluation's).
 back) and returns plain-language warnings: too few test samples, a test in which ψ hardly moves,
 a model confidence set that cannot separate models, a fold that decides the pooled score, a
 stream that is mostly missing, trainings that did not converge or never beat persistence,
-models far worse than persistence; and of the glove → Allegro mapping comparison (the
+models far worse than persistence; at each frame's delay (the ``delay_trace`` section): a
+delay bin with few frames, a network asked for delays beyond its training; and of the glove →
+Allegro mapping comparison (the
 ``mapping`` section): too few test pairs, a learned mapping that does not beat the mean pose, a
 split by sessions that fitted the mappings on one recording. It is a pure function: it reads the document, computes
 nothing that the runner did not record, and changes nothing.
@@ -33,10 +35,12 @@ __all__ = [
     "CODES",
     "FOLD_ERROR_SHARE",
     "FOLD_SAMPLE_FACTOR",
+    "MAX_BEYOND_FRACTION",
     "MAX_MISSING_FRACTION",
     "MAX_OUTSIDE_TRAIN_FRACTION",
     "MCS_MSE_RATIO",
     "MIN_BLOCKS",
+    "MIN_DELAY_BIN_FRAMES",
     "MIN_MAPPING_TEST_PAIRS",
     "MIN_MAPPING_TRAIN_SESSIONS",
     "MIN_SKILL",
@@ -85,6 +89,15 @@ BUDGET_STOP_REASONS = frozenset({"max_steps", "epochs"})
 #: improving when its best validation loss came in the last (1 − this) of its steps.
 STILL_IMPROVING_FRACTION = 0.9
 
+#: Fewer scored frames than this in a delay bin of the ``delay_trace`` section: the bin's errors,
+#: ranking and coverage rest on a handful of bursts (spikes come in runs, so the frames of a bin
+#: are far from independent).
+MIN_DELAY_BIN_FRAMES = 100
+#: More than this share of the scored frames met a delay beyond the horizons a network was
+#: trained for (a fixed-m network more than half a frame beyond its largest m; a multi-horizon
+#: network's clamped frames).
+MAX_BEYOND_FRACTION = 0.01
+
 #: The warning codes, in the order ``diagnose`` returns them.
 CODES = (
     "too_few_test_samples",  # fewer than MIN_TEST_SAMPLES scored test samples at a lookahead
@@ -100,6 +113,8 @@ CODES = (
     "mapping_not_better_than_mean",  # a learned mapping's held-out MSE not below MeanPose's
     "mapping_few_training_sessions",  # mapping split by sessions, fewer than MIN_MAPPING_TRAIN_SESSIONS to train
     "fit_at_bound",  # a filter parameter fitted onto an edge of its search
+    "delay_bin_thin",  # a delay bin with fewer than MIN_DELAY_BIN_FRAMES scored frames, or none
+    "horizon_beyond_training",  # a network asked for delays beyond the horizons it was trained for
 )
 
 _Warning = dict[str, str]
@@ -120,7 +135,9 @@ def diagnose(doc: Mapping[str, Any]) -> list[dict[str, str]]:
         ``folds`` (``k``, ``per_fold[i]``: ``fold``, ``n[str(m)]``, ``mse[str(m)][key]``).
         ``mapping`` (``n``, ``rmse``, ``skill``, ``baseline``, ``learned``, ``split``,
         ``split_sessions``); ``filter_fits["Model/stream"][str(m)]["at_bound"]`` (the filter
-        parameters fitted onto an edge of their search). Any of them may be missing.
+        parameters fitted onto an edge of their search); ``delay_trace`` (``bins[i]``: ``label``,
+        ``n``, ``segments``; ``models[j]``: ``model``, ``stream``, ``how``, ``trained``,
+        ``max_lookahead``, ``beyond_trained``; ``frames``). Any of them may be missing.
 
     Returns
     -------
@@ -144,6 +161,8 @@ def diagnose(doc: Mapping[str, Any]) -> list[dict[str, str]]:
     out += _mapping_not_better_than_mean(doc)
     out += _mapping_few_training_sessions(doc)
     out += _fit_at_bound(doc)
+    out += _delay_bin_thin(doc)
+    out += _horizon_beyond_training(doc)
     return out
 
 
@@ -334,6 +353,48 @@ def _mcs_without_power(doc: Mapping[str, Any]) -> list[_Warning]:
                 f" {MIN_BLOCKS}), so the intervals are unreliable and the test cannot separate the models."
             )
         out.append(_w("mcs_without_power", "test", msg))
+    return out + _delay_mcs_without_power(doc)
+
+
+def _delay_mcs_without_power(doc: Mapping[str, Any]) -> list[_Warning]:
+    """The same check on the model confidence sets of the ``delay_trace`` section (all frames,
+    then each delay bin)."""
+    dt = _map(doc.get("delay_trace"))
+    mcs = _map(dt.get("mcs"))
+    labels = [_map(b).get("label") for b in _seq(dt.get("bins"))]
+    sets = [("at each frame's delay", None, mcs.get("overall"))]
+    sets += [(f"delay bin {lab}", i, inc) for i, (lab, inc) in enumerate(zip(labels, _seq(mcs.get("bins"))))]
+    out = []
+    for subject, b, included in sets:
+        mse: dict[str, float] = {}
+        for r in _seq(dt.get("models")):
+            r = _map(r)
+            per_bin = _seq(r.get("bins"))
+            st = _map(r.get("overall")) if b is None else _map(per_bin[b] if b < len(per_bin) else None)
+            v = _num(st.get("mse"))
+            if v is not None:
+                mse[_key(r)] = v
+        keep = [k for k in _seq(included) if isinstance(k, str) and k in mse]
+        if not mse or not keep:
+            continue
+        best = min(sorted(mse), key=mse.__getitem__)
+        if mse[best] <= 0:
+            continue
+        far = sorted(((mse[k] / mse[best], k) for k in keep if mse[k] > MCS_MSE_RATIO * mse[best]),
+                     key=lambda p: (-p[0], p[1]))  # fmt: skip
+        if far:
+            names = _few([f"{k} ({r:.0f}x)" for r, k in far])
+            out.append(
+                _w(
+                    "mcs_without_power",
+                    subject,
+                    f"{'At each frame' + chr(39) + 's delay' if b is None else 'In the ' + subject} the model"
+                    f" confidence set keeps {len(far)}"
+                    f" model{'s' if len(far) > 1 else ''} with over {MCS_MSE_RATIO:g} times the MSE of the best,"
+                    f" {best} ({mse[best]:.3g} rad²): {names}; its frames are too few or too correlated"
+                    " for the test to separate them.",
+                )
+            )
     return out
 
 
@@ -620,3 +681,55 @@ def _mapping_few_training_sessions(doc: Mapping[str, Any]) -> list[_Warning]:
             " would teach.",
         )
     ]
+
+
+def _delay_bin_thin(doc: Mapping[str, Any]) -> list[_Warning]:
+    dt = _map(doc.get("delay_trace"))
+    out = []
+    for b in _seq(dt.get("bins")):
+        b = _map(b)
+        n, label = _num(b.get("n")), b.get("label")
+        if n is None or label is None or n >= MIN_DELAY_BIN_FRAMES:
+            continue
+        seg = _num(b.get("segments"))
+        where = f" from {int(seg)} test session(s)" if seg else ""
+        if n == 0:
+            msg = (
+                f"No scored frame met a delay in the bin {label}: the test part is too short to meet"
+                " those delays, and no model is evaluated there."
+            )
+        else:
+            msg = (
+                f"The delay bin {label} holds {int(n)} scored frames{where} (fewer than"
+                f" {MIN_DELAY_BIN_FRAMES}): its errors, ranking and coverage rest on a few bursts of"
+                " delay; a longer test part, or more sessions, would meet more."
+            )
+        out.append(_w("delay_bin_thin", f"delay bin {label}", msg))
+    return out
+
+
+def _horizon_beyond_training(doc: Mapping[str, Any]) -> list[_Warning]:
+    dt = _map(doc.get("delay_trace"))
+    frames = _num(dt.get("frames"))
+    if not frames:
+        return []
+    out = []
+    for r in _seq(dt.get("models")):
+        r = _map(r)
+        k = _num(r.get("beyond_trained"))
+        if k is None or k / frames <= MAX_BEYOND_FRACTION:
+            continue
+        share = f"{100 * k / frames:.1f} %"
+        if r.get("max_lookahead") is not None:
+            msg = (
+                f"{share} of the scored frames ({int(k)}) met a delay beyond the {r.get('max_lookahead')}"
+                " frames it was trained to forecast: its output there is clamped to that horizon."
+            )
+        else:
+            trained = ", ".join(str(m) for m in _seq(r.get("trained")))
+            msg = (
+                f"{share} of the scored frames ({int(k)}) met a delay beyond the lookaheads it was trained"
+                f" for (m = {trained}): there it forecasts its largest m, not the frame's delay."
+            )
+        out.append(_w("horizon_beyond_training", _key(r), msg))
+    return sorted(out, key=lambda w: w["subject"])

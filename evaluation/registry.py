@@ -50,6 +50,8 @@ class ModelSpec:
     bases : tuple of str
         Keys (``Model/stream``) of the models it stacks: fitted first, at the same fold and m,
         and handed to ``build`` (the explicit edges of the run's task graph, ``FitTask``).
+    default : bool
+        Whether a run without a ``models`` selection includes it (False: only when named).
     """
 
     name: str
@@ -60,6 +62,7 @@ class ModelSpec:
     build: Callable[[int, dict[str, Any]], Predictor]
     fit_once: bool = False
     bases: tuple[str, ...] = ()
+    default: bool = True
 
     @property
     def key(self) -> str:
@@ -96,8 +99,12 @@ def default_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, s
     """Every model of a default run, and those that could not be built with the reason.
 
     ``context`` carries the run settings the builders read (``preset``, ``seed``, ``device``,
-    ``fit_objective``) and, for an ensemble, ``bases``. The encoders' windows r are the
-    paper's (10 frames on ψ_vis, 20 on ψ_kin), fixed here, not read from the context.
+    ``fit_objective``, ``fps``, ``max_lookahead``, ``per_frame_delay``) and, for an ensemble,
+    ``bases``. The multi-horizon encoders ``EncoderMH`` on ψ_vis and ψ_kin, trained once for the
+    horizons 1 … M (M = ``max_lookahead``), are part of a default run only when it is scored at
+    each frame's delay (``per_frame_delay``, ``evaluation.delay_eval``); otherwise when named.
+    The encoders' windows r are the paper's (10 frames on ψ_vis, 20 on ψ_kin), fixed here, not
+    read from the context.
     """
     specs: list[ModelSpec] = []
     missing: dict[str, str] = {}
@@ -194,6 +201,18 @@ def _learned_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, 
 
         return build
 
+    def multi_horizon(stream: str, top: int) -> Callable[[int, dict[str, Any]], Predictor]:
+        def build(m: int, ctx: dict[str, Any]) -> Predictor:
+            from models import MultiHorizonEncoderPredictor
+
+            cfg = preset_config(preset, "encoder", seed=seed, progress=False, device=device)
+            fps = float(ctx.get("fps", 30.0))
+            return MultiHorizonEncoderPredictor(
+                window=windows[stream], max_lookahead=top, lookahead=m, train_config=cfg, fps=fps
+            )
+
+        return build
+
     specs = [
         ModelSpec("Encoder", "vis", ("vis",), Family.LEARNED, windows["vis"], encoder("vis")),
         ModelSpec("Encoder", "kin", ("kin",), Family.LEARNED, windows["kin"], encoder("kin")),
@@ -204,5 +223,13 @@ def _learned_specs(context: dict[str, Any]) -> tuple[list[ModelSpec], dict[str, 
             windows["kin"],
             stacking,
         ),
+    ]
+    top = int(context.get("max_lookahead", 10))  # one network for every horizon up to M
+    wanted = bool(context.get("per_frame_delay", False))  # by default only in a run at each frame's delay
+    specs += [
+        ModelSpec(
+            "EncoderMH", st, (st,), Family.LEARNED, windows[st], multi_horizon(st, top), fit_once=True, default=wanted
+        )
+        for st in ("vis", "kin")
     ]
     return specs, {}

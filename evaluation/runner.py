@@ -53,6 +53,9 @@ __all__ = [
 
 #: Version of the ``results.json`` layout.
 RESULTS_VERSION = "1"
+#: The furthest horizon (frames) a multi-horizon encoder of a delay-trace run is trained to: the
+#: p99 delay's m, at most this (a spike beyond it is clamped, and counted).
+MAX_MULTI_HORIZON = 60
 
 
 @dataclass(frozen=True)
@@ -101,6 +104,25 @@ class RunConfig:
         or ``forecast``, the m-step forecast error on the validation and training series,
         refitted at each lookahead m (the likelihood stage is reused). The report says which
         each filter used (``filter_fits``).
+    rtt_trace : str, optional
+        A measured RTT trace (``evaluation.delay.read_rtt_trace``: a CSV of times and RTTs, a
+        bare RTT sample, ``ping`` output). Every test frame then meets its own delay and every
+        model is also scored at it (``evaluation.delay_eval``, the ``delay_trace`` section);
+        without ``delay_ms`` the fixed-lookahead delay analysis is at the trace's p50 and p95.
+    rtt_time_column, rtt_column : str, optional
+        The trace's time and RTT columns (default: found by name).
+    rtt_model : str, optional
+        A delay model instead of a trace (``RTTModel.from_string``, e.g.
+        ``lognormal:shift=40,median=80,sigma=0.3,p_spike=0.02,spike_median=400,burst=0.7``).
+    rtt_share : float
+        The part of the RTT the prediction must cover, in (0, 1]: 1 (the default) is the whole
+        round trip, as the fixed-delay analysis counts it (m = ⌈RTT · fps⌉); 0.5 one way.
+    rtt_align : str
+        ``cycle`` (default: the trace laid over each test session from a seeded random offset,
+        repeated as needed) or ``wallclock`` (by absolute time; trace and sessions need it).
+    error_threshold_deg : float
+        The error (degrees) whose share of frames exceeding it the ``delay_trace`` section
+        reports per model and delay bin. Default 5.
     """
 
     preset: str = "standard"
@@ -117,6 +139,13 @@ class RunConfig:
     device: str = "cpu"
     learned_lookaheads: tuple[int, ...] | None = None
     fit_objective: str = "likelihood"
+    rtt_trace: str | None = None
+    rtt_time_column: str | None = None
+    rtt_column: str | None = None
+    rtt_model: str | None = None
+    rtt_share: float = 1.0
+    rtt_align: str = "cycle"
+    error_threshold_deg: float = 5.0
 
     def __post_init__(self) -> None:
         if self.preset not in PRESET_NAMES:
@@ -145,6 +174,26 @@ class RunConfig:
         if self.learned_lookaheads is not None:
             object.__setattr__(self, "learned_lookaheads", tuple(sorted({int(m) for m in self.learned_lookaheads})))
         object.__setattr__(self, "delay_ms", tuple(float(d) for d in self.delay_ms))
+        if self.rtt_trace is not None and self.rtt_model is not None:
+            raise ValueError("give an RTT trace (rtt_trace) or an RTT model (rtt_model), not both")
+        if self.rtt_trace is not None:
+            object.__setattr__(self, "rtt_trace", str(self.rtt_trace))
+        elif self.rtt_time_column is not None or self.rtt_column is not None:
+            raise ValueError("rtt_time_column / rtt_column name the columns of an rtt_trace; none is given")
+        if self.rtt_model is not None:
+            from evaluation.delay import RTTModel
+
+            RTTModel.from_string(self.rtt_model)  # a bad one is said here, before anything runs
+        share = self.rtt_share
+        if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0 < share <= 1:
+            raise ValueError(f"rtt_share must be a number in (0, 1], got {share!r}")
+        object.__setattr__(self, "rtt_share", float(share))
+        if self.rtt_align not in ("cycle", "wallclock"):
+            raise ValueError(f"rtt_align must be 'cycle' or 'wallclock', got {self.rtt_align!r}")
+        thr = self.error_threshold_deg
+        if isinstance(thr, bool) or not isinstance(thr, (int, float)) or not (0 < thr < 180):
+            raise ValueError(f"error_threshold_deg must be a number of degrees in (0, 180), got {thr!r}")
+        object.__setattr__(self, "error_threshold_deg", float(thr))
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -304,7 +353,7 @@ def _mapping_sessions(dataset: Dataset) -> list[Session]:
 
 def _selected(specs: list[ModelSpec], names: Sequence[str]) -> list[ModelSpec]:
     if not names:
-        return specs
+        return [s for s in specs if s.default]
     known = {s.name for s in specs} | {s.key for s in specs}
     bad = [n for n in names if n not in known]
     if bad:
@@ -333,6 +382,12 @@ def _quiet_bounds() -> Iterator[None]:
         yield
 
 
+def _runs_at(spec: ModelSpec, m: int, learned_m: set[int]) -> bool:
+    """Whether the run fits and scores ``spec`` at lookahead m: a network trained per m only at
+    the learned lookaheads; a filter, and a network trained once for every m, at all of them."""
+    return spec.family is not Family.LEARNED or spec.fit_once or m in learned_m
+
+
 def _fits_per_lookahead(pred: Any) -> bool:
     """Whether ``pred``'s parameters depend on its lookahead (a filter fitted by forecast error)."""
     cfg = getattr(pred, "config", None)
@@ -348,9 +403,14 @@ def _fit_summary(info: dict[str, Any]) -> dict[str, Any]:
     return {k: info[k] for k in keep if k in info}
 
 
-def _delays(config: RunConfig, test: Sequence[Session]) -> tuple[list[float], str]:
+def _delays(config: RunConfig, test: Sequence[Session], src: Any = None) -> tuple[list[float], str]:
     if config.delay_ms:
         return list(config.delay_ms), "--delay-ms"
+    if src is not None:  # a trace or a model: its p50 and p95 (of the share of the RTT covered)
+        q = src.quantiles_ms()
+        what = "RTT trace" if src.kind == "trace" else "RTT model"
+        share = "" if src.share == 1.0 else f", x {src.share:g} of the round trip"
+        return sorted({q["p50"], q["p95"]}), f"the {what}'s p50 and p95{share}"
     rec = sorted({float(s.meta["delay_ms"]) for s in test if isinstance(s.meta.get("delay_ms"), (int, float))})
     if rec:
         return rec, "recorded in the test sessions"
@@ -367,6 +427,7 @@ def run_benchmark(
     checkpoints: str | Path | None = None,
     resume: bool = False,
     executor: Any = None,
+    delay_source: Any = None,
     _gate: contextlib.AbstractContextManager[Any] | None = None,
 ) -> Results:
     """Fit, score and time every model of the run on ``dataset``.
@@ -395,6 +456,9 @@ def run_benchmark(
         The results are the same on any executor (``without_timing``, and but for the
         ``executor`` section that describes it); the latency of every model is measured here,
         in this process, after the fits have returned. The caller owns (and closes) it.
+    delay_source : DelaySource, optional
+        The per-frame delays (``evaluation.delay_eval``), already loaded; default: read from
+        ``config.rtt_trace`` / ``config.rtt_model`` (none: no ``delay_trace`` section).
 
     Returns
     -------
@@ -416,7 +480,9 @@ def run_benchmark(
         raise ValueError("resume needs a checkpoints folder")
     where = {"stage": "preparing the run", "done": 0, "total": 0}
     try:
-        return _run(dataset, config, test_dataset, progress, extra_specs, ckdir, resume, where, executor, _gate)
+        return _run(
+            dataset, config, test_dataset, progress, extra_specs, ckdir, resume, where, executor, _gate, delay_source
+        )
     except KeyboardInterrupt as exc:
         from models.resume import TrainingInterrupted
 
@@ -510,6 +576,7 @@ def _run(
     where: dict[str, Any],
     executor: Any = None,
     gate: contextlib.AbstractContextManager[Any] | None = None,
+    delay_source: Any = None,
 ) -> Results:
     from evaluation.executor import SerialExecutor
 
@@ -539,13 +606,25 @@ def _run(
         "kin_factory": _kin_factory(config),
         "fit_objective": config.fit_objective,
     }
+    from evaluation.delay_eval import load_delay_source, lookahead_of
+
+    src = delay_source if delay_source is not None else load_delay_source(config)
+    delays, delay_source_words = _delays(config, test_task if test_task is not None else task, src)
+    delay_m = sorted({lookahead_of(d, fps) for d in delays})
+    if src is not None:  # the verdict at the delay distribution's p50 and p95 needs their m
+        dq = src.quantiles_ms()
+        delay_m = sorted(set(delay_m) | {lookahead_of(dq["p50"], fps), lookahead_of(dq["p95"], fps)})
+    lookaheads = tuple(sorted(set(config.lookaheads) | set(delay_m)))
+    # the multi-horizon encoders: trained once, to the largest m, and at each frame's delay to the
+    # p99 delay's m (at most MAX_MULTI_HORIZON); part of a default run only at each frame's delay
+    context["max_lookahead"] = max(lookaheads)
+    context["per_frame_delay"] = src is not None
+    if src is not None:
+        context["max_lookahead"] = max(max(lookaheads), min(MAX_MULTI_HORIZON, lookahead_of(dq["p99"], fps)))
     specs, missing = default_specs(context)
     specs = _selected(specs + list(extra_specs), config.models)
     skipped = [{"model": k, "stream": "-", "reason": v} for k, v in missing.items()]
 
-    delays, delay_source = _delays(config, test_task if test_task is not None else task)
-    delay_m = sorted({max(1, math.ceil(d / 1000.0 * fps - 1e-9)) for d in delays})
-    lookaheads = tuple(sorted(set(config.lookaheads) | set(delay_m)))
     learned_m = (
         set(config.learned_lookaheads)
         if config.learned_lookaheads is not None
@@ -610,7 +689,7 @@ def _run(
     psi_range = _train_range(final)
 
     plan = [spec for spec in runnable]
-    per_fold_fits = sum(1 for m in lookaheads for spec in plan if spec.family is not Family.LEARNED or m in learned_m)
+    per_fold_fits = sum(1 for m in lookaheads for spec in plan if _runs_at(spec, m, learned_m))
     total = per_fold_fits * len(splits)
     where["total"] = total
     outs: dict[tuple[int, str], list[_FoldOut]] = {}  # (m, key) -> one entry per fold
@@ -633,7 +712,7 @@ def _run(
             fold_tag = f"fold {split.fold}/{len(splits)} " if cv else ""
             for m in lookaheads:
                 for spec in runnable:
-                    if spec.family is Family.LEARNED and m not in learned_m:
+                    if not _runs_at(spec, m, learned_m):
                         continue
                     k += 1
                     first = handles.get((f, first_m, spec.key)) if spec.fit_once and m != first_m else None
@@ -665,6 +744,7 @@ def _run(
         log(f"task {name} was restarted {n} time(s): its worker died")
 
     fitted_final: dict[tuple[str, int], Any] = {}  # (key, m) -> fitted predictor of the last fold
+    fold_preds: dict[str, list[dict[int, Any]]] = {}  # key -> per fold, m -> fitted predictor
     for f, m, spec in order:  # pooled in the serial order, whatever order they finished in
         res = results_of[(f, m, spec.key)]
         if (m, spec.key) in failed:  # failed in an earlier fold: no row, whatever this fold gave
@@ -679,6 +759,8 @@ def _run(
             failed[(m, spec.key)] = res.failure
             continue
         outs.setdefault((m, spec.key), []).append(res.out)
+        if src is not None:  # the delay-trace scoring forecasts with every fold's fits
+            fold_preds.setdefault(spec.key, [{} for _ in splits])[f][m] = res.pred
         fit_times.setdefault((m, spec.key), []).append(res.fit_s)
         last_pred[(m, spec.key)] = res.pred
         if res.training is not None:
@@ -707,7 +789,7 @@ def _run(
             info: dict[str, dict[str, Any]] = {}
             for spec in runnable:
                 key = (m, spec.key)
-                if spec.family is Family.LEARNED and m not in learned_m:
+                if not _runs_at(spec, m, learned_m):
                     continue
                 if key in failed or len(outs.get(key, [])) != len(splits):
                     reason = failed.get(key, f"not fitted in every fold at m={m}")
@@ -753,6 +835,12 @@ def _run(
             rows += _rows_for(m, errs, segs, per_obj, info, psi_range, config)
             statistics[str(m)] = _statistics(m, errs, segs, info, config)
 
+    delay_trace = None
+    if src is not None:
+        where.update(stage="scoring every model at each frame's delay", done=k)
+        log(f"scoring at each frame's delay ({src.kind} {src.file or src.source.describe()})")
+        delay_trace = _delay_trace(src, fold_streams, used, W, runnable, fold_preds, failed, statistics, rows,
+                                   fps, learned_m & set(lookaheads), config)  # fmt: skip
     where.update(stage="comparing the glove-to-Allegro mappings", done=k)
     if mapping_h is None:  # serially: after the scoring, as it always ran
         mapping = ex.result(ex.submit(_mapping_task, dataset, config, checkpoints, log, key="mapping"))
@@ -764,6 +852,7 @@ def _run(
         "training": training or None,
         "filter_fits": filter_fits or None,
         "folds": {"k": len(splits), "requested": config.folds, "per_fold": fold_table} if cv else None,
+        "delay_trace": delay_trace,
     }
     test_parts = [s for st in fold_streams for s in st.test]
     m_top = max(lookaheads)
@@ -795,7 +884,7 @@ def _run(
         rows=rows,
         skipped=skipped,
         statistics=statistics,
-        delay=_delay_table(delays, delay_source, fps, rows),
+        delay=_delay_table(delays, delay_source_words, fps, rows),
         streams={
             "available": [k for k in final.streams if k in avail],
             "used": used,
@@ -1269,6 +1358,55 @@ def _delay_table(delays: list[float], source: str, fps: float, rows: list[dict])
             }
         )
     return {"source": source, "fps": fps, "entries": entries}
+
+
+def _delay_trace(
+    src: Any,
+    fold_streams: Sequence[StreamSet],
+    used: Sequence[str],
+    W: int,
+    runnable: Sequence[ModelSpec],
+    fold_preds: Mapping[str, list[dict[int, Any]]],
+    failed: Mapping[tuple[int, str], str],
+    statistics: Mapping[str, Any],
+    rows: Sequence[Mapping[str, Any]],
+    fps: float,
+    trained: set[int],
+    config: RunConfig,
+) -> dict[str, Any]:
+    """The ``delay_trace`` section (``evaluation.delay_eval``): every model with a row, with its
+    fits of every fold at every lookahead it was scored at."""
+    from evaluation.delay_eval import score_at_delays
+
+    models = []
+    for spec in runnable:
+        fits = fold_preds.get(spec.key)
+        if not fits:
+            continue
+        fits = [{m: p for m, p in per.items() if (m, spec.key) not in failed} for per in fits]
+        if all(fits):
+            models.append((spec, fits))
+    fixed_best = {}
+    for m_text, st in statistics.items():
+        best = st.get("best") if isinstance(st, Mapping) else None
+        row = next((r for r in rows if r["lookahead"] == int(m_text) and r["object"] == "all"
+                    and f"{r['model']}/{r['stream']}" == best), None)  # fmt: skip
+        if row is not None:
+            fixed_best[int(m_text)] = (best, row["rmse_deg"])
+    return score_at_delays(
+        src,
+        [st.test for st in fold_streams],
+        used,
+        W,
+        models,
+        fps=fps,
+        seed=config.seed,
+        reps=config.bootstrap_reps,
+        mcs_size=config.mcs_size,
+        threshold_deg=config.error_threshold_deg,
+        trained=sorted(trained),
+        fixed_best=fixed_best,
+    )
 
 
 def _stream_accuracy(folds: Sequence[StreamSet]) -> dict[str, Any]:
