@@ -470,15 +470,26 @@ def _cost_figure(plt: Any, panels: list[dict[str, Any]], stream_order: list[str]
     return fig
 
 
+def _model_order(series: Any) -> list[tuple[bool, str]]:
+    """The models of ``series`` (dicts with ``model`` and ``family``) as (learned?, name):
+    classical first, then learned, each by name — the order the figures give colours in."""
+    return sorted({(s["family"] != "classical", s["model"]) for s in series})
+
+
+def _model_colours(plt: Any, models: list[tuple[bool, str]]) -> dict[str, Any]:
+    """One colour per model name, in the order of ``models`` (``_model_order``): the ten strong
+    colours of tab20, then their light ones. The figures that draw a model in several panels
+    or beside another figure give it the same colour."""
+    cmap = plt.get_cmap("tab20")
+    order = [*range(0, 20, 2), *range(1, 20, 2)]  # the ten strong colours, then their light ones
+    return {name: cmap(order[i % 20]) for i, (_, name) in enumerate(models)}
+
+
 def _lookahead_figure(plt: Any, panels: list[dict[str, Any]], delay_m: list[int], fps: float) -> Any:
     """RMSE (deg, log) against m, one panel per stream, intervals as bands; one colour per model
     in every panel, one legend for all of them in a free cell of the grid or below it."""
-    models = sorted(
-        {(s["family"] != "classical", s["model"]) for panel in panels for s in panel["series"]}
-    )  # classical first, then learned, each by name
-    cmap = plt.get_cmap("tab20")
-    order = [*range(0, 20, 2), *range(1, 20, 2)]  # the ten strong colours, then their light ones
-    colours = {name: cmap(order[i % 20]) for i, (_, name) in enumerate(models)}
+    models = _model_order(s for panel in panels for s in panel["series"])
+    colours = _model_colours(plt, models)
     n = len(panels)
     ncols = min(3, n)
     nrows = math.ceil(n / ncols)
@@ -543,6 +554,446 @@ def _lookahead_figure(plt: Any, panels: list[dict[str, Any]], delay_m: list[int]
     return fig
 
 
+# -- across the link's delay (the ``delay_trace`` section) ---------------------------------------
+#: Marker of each stream in the error-against-delay figure (by the order of the streams): the
+#: calibration panel draws every stream in one panel.
+_STREAM_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
+
+
+def _num(v: Any) -> float:
+    """``v`` as a float; NaN for anything that is not a number (None: a NaN or inf read back from JSON)."""
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+
+
+def _ms(v: Any) -> str:
+    """A delay in ms: whole milliseconds from 10 ms, one decimal below; "–" if it is not a number."""
+    x = _num(v)
+    if not math.isfinite(x):
+        return "–"
+    return f"{x:.0f}" if abs(x) >= 10 else f"{x:.1f}"
+
+
+def _pct(v: Any) -> str:
+    """A share as a percentage with one decimal ("–" if it is not a number)."""
+    return _fmt(100 * _num(v), ".1f")
+
+
+def _deg_interval(lo_mse: Any, hi_mse: Any, spec: str) -> str:
+    """An MSE interval (rad²) as the RMSE interval (deg), "1.35–1.65"; "" if an end is missing."""
+    lo, hi = _rmse_deg(lo_mse), _rmse_deg(hi_mse)
+    return f"{lo:{spec}}–{hi:{spec}}" if math.isfinite(lo) and math.isfinite(hi) else ""
+
+
+def _deg(v: Any, spec: str = ".2f") -> str:
+    """An angle in degrees with its unit, "1.50°"; "–" if it is not a number."""
+    x = _num(v)
+    return f"{x:{spec}}°" if math.isfinite(x) else "–"
+
+
+def _bin_range(b: Mapping[str, Any]) -> str:
+    """A delay bin's range in ms: "≤ 83 ms", "83–120 ms", "> 400 ms" (an open end: 0 or inf)."""
+    lo, hi = _num(b.get("lo_ms")), _num(b.get("hi_ms"))
+    if math.isfinite(lo) and lo > 0 and not math.isfinite(hi):  # inf (or null in JSON): the spikes
+        return f"> {_ms(lo)} ms"
+    if math.isfinite(hi) and not (math.isfinite(lo) and lo > 0):
+        return f"≤ {_ms(hi)} ms"
+    if math.isfinite(lo) and math.isfinite(hi):
+        return f"{_ms(lo)}–{_ms(hi)} ms"
+    return "–"
+
+
+def _dt_key(r: Mapping[str, Any]) -> str:
+    return f"{r.get('model')}/{r.get('stream')}"
+
+
+def _dt_source_lines(dt: Mapping[str, Any]) -> list[str]:
+    """Where the delays came from and how they were used, in two plain sentences."""
+    src = dt.get("source") or {}
+    if src.get("kind") == "model":
+        first = f"Delays drawn from the model {src.get('model') or '–'}, a fresh series for every test session."
+        align = ""
+    else:
+        first = f"Delays from the RTT trace {src.get('file') or '(no file name)'}"
+        s = src.get("summary")
+        if s:
+            span = f" over {_num(s.get('span_s')):.0f} s" if math.isfinite(_num(s.get("span_s"))) else ""
+            first += (
+                f": {_fmt(s.get('n'))} RTTs{span}, {_fmt(s.get('lost'))} lost; median {_ms(s.get('median_ms'))} ms,"
+                f" p95 {_ms(s.get('p95_ms'))} ms, p99 {_ms(s.get('p99_ms'))} ms, max {_ms(s.get('max_ms'))} ms;"
+                f" {_pct(s.get('share_over_5x'))} % of its samples over 5× the median"
+            )
+        first += "."
+        if src.get("fitted"):
+            first += f" The model fitted to it: {src['fitted']}."
+        align = {
+            "cycle": ", the trace laid out over each test session from an offset of its own",
+            "wallclock": ", the RTT at each frame's wall-clock time",
+        }.get(str(dt.get("align")), f", aligned by {dt.get('align')}")
+    share = _num(dt.get("share"))
+    words = {1.0: " (the round trip)", 0.5: " (one way)"}.get(share, "")
+    d = dt.get("delay_ms_scored") or {}
+    second = (
+        f"Each frame n is scored against ψ(t_n + D_n), D_n = {_fmt(share, 'g')} × its RTT{words}{align};"
+        f" {_fmt(dt.get('frames'))} frames scored, D from {_ms(d.get('min'))} to {_ms(d.get('max'))} ms"
+        f" (median {_ms(d.get('median'))} ms, p95 {_ms(d.get('p95'))} ms)."
+    )
+    return [first, second]
+
+
+def _mcs_words(results: Results) -> str:
+    size = results.config.get("mcs_size")
+    return f"the {100 * (1 - size):.0f} % model confidence set" if _finite(size) else "the model confidence set"
+
+
+def _dt_verdict(results: Results, dt: Mapping[str, Any], bins: list[dict[str, str]]) -> tuple[list[str], list[str]]:
+    """The verdict at each frame's own delay (overall, per bin) and the fixed-m verdict at the
+    delay distribution's p50 and p95, as sentences."""
+    models = list(dt.get("models") or [])
+    by_key = {_dt_key(r): r for r in models}
+    v = dt.get("verdict") or {}
+    own: list[str] = []
+    best = by_key.get(v.get("overall") or "")
+    if best is None:
+        own.append("No model was scored at the frames' own delays.")
+    else:
+        o = best.get("overall") or {}
+        ci = _deg_interval(o.get("mse_lo"), o.get("mse_hi"), ".2f")
+        s = (
+            f"Over all {_fmt(dt.get('frames'))} frames, each at its own delay: {_dt_key(best)} leads with RMSE"
+            f" {_deg(o.get('rmse_deg'))}" + (f" (95 % interval {ci}°)" if ci else "")
+        )
+        rest = [r for r in models if r is not best and _finite((r.get("overall") or {}).get("mse"))]
+        if rest and _finite(o.get("mse")):
+            second = min(rest, key=lambda r: r["overall"]["mse"])
+            m2 = second["overall"]["mse"]
+            if m2 > 0:
+                s += f", {100 * (m2 - o['mse']) / m2:.1f} % lower MSE than {_dt_key(second)}"
+        own.append(
+            s
+            + f"; {_pct(o.get('over_threshold'))} % of its frames off by more than {_fmt(_num(dt.get('threshold_deg')), 'g')}°."
+        )
+        inc = (dt.get("mcs") or {}).get("overall")
+        if inc:
+            own.append(
+                f"{_mcs_words(results).capitalize()} over all frames holds {len(inc)} of {len(models)}: {', '.join(inc)}."
+            )
+    bests = list(v.get("bins") or [])
+    for i, b in enumerate(bins):
+        key = bests[i] if i < len(bests) else None
+        r = by_key.get(key or "")
+        where = f"{b['label']} ({b['range']}, {b['n']} frames)"
+        st = (list(r.get("bins") or []) + [None] * len(bins))[i] if r else None
+        if r is None or not st:
+            own.append(f"{where}: no model scored." if b["n"] not in ("0", "–") else f"{where}: no scored frames.")
+        else:
+            own.append(f"{where}: {key} leads, RMSE {_deg(st.get('rmse_deg'))}.")
+    fixed: list[str] = []
+    fps = _num(dt.get("fps"))
+    for f in v.get("fixed_m") or []:
+        m = f.get("lookahead")
+        ahead = f" ({m / fps * 1000:.0f} ms ahead)" if _finite(m) and math.isfinite(fps) and fps > 0 else ""
+        s = f"At the delay's {f.get('quantile')}, {_ms(f.get('delay_ms'))} ms → m = {_fmt(m)}{ahead}: "
+        if f.get("best"):
+            s += f"{f['best']} leads, RMSE {_deg(f.get('rmse_deg'))}"
+            if best is not None:
+                same = f["best"] == _dt_key(best)
+                s += (
+                    "; the same leader as at each frame's own delay"
+                    if same
+                    else f"; at each frame's own delay {_dt_key(best)} leads"
+                )
+            s += "."
+        else:
+            s += "no fixed-lookahead result at this m."
+        fixed.append(s)
+    if not fixed:
+        fixed.append("No fixed-lookahead verdict at the delay's quantiles.")
+    return own, fixed
+
+
+def _dt_notes(dt: Mapping[str, Any]) -> list[str]:
+    """How the fixed-m networks meet a frame's delay, and where a multi-horizon network clamps."""
+    models = list(dt.get("models") or [])
+    fps = _num(dt.get("fps"))
+    notes = []
+    trained = [int(m) for m in dt.get("trained_lookaheads") or []]
+    nearest = [_dt_key(r) for r in models if r.get("how") == "nearest"]
+    if nearest:  # a run without fixed-m networks has nothing to say here
+        ms = ", ".join(str(m) for m in trained) or "–"
+        ahead = f" ({', '.join(f'{m / fps * 1000:.0f}' for m in trained)} ms ahead)" if trained and fps > 0 else ""
+        who = f" ({', '.join(nearest)})"
+        notes.append(
+            f"Fixed-m networks{who} were trained at m = {ms}{ahead}: each frame is scored with the one"
+            " trained for the m nearest its delay, so a delay beyond the largest is scored like any other"
+            " frame, the price of a model that cannot look further."
+        )
+    for r in models:
+        mh = r.get("max_lookahead")
+        if r.get("how") == "horizon" and _finite(mh):
+            ahead = f" ({mh / fps * 1000:.0f} ms)" if fps > 0 else ""
+            c = r.get("clamped")
+            tail = (
+                f"on {_fmt(c)} of the {_fmt(dt.get('frames'))} frames the delay was longer and its forecast is the one at m = {mh}."
+                if _finite(c) and c > 0
+                else "no frame's delay was longer."
+                if _finite(c)
+                else "how many frames lay beyond is not known."
+            )
+            notes.append(f"{_dt_key(r)} forecasts at most m = {mh} ahead{ahead}: {tail}")
+    return notes
+
+
+def _dt_how(r: Mapping[str, Any], dt: Mapping[str, Any]) -> str:
+    if r.get("how") == "nearest":
+        ms = r.get("trained") or dt.get("trained_lookaheads") or []
+        return f"nearest m of {', '.join(str(m) for m in ms)}" if ms else "nearest trained m"
+    mh = r.get("max_lookahead")
+    return f"any horizon up to m = {mh}" if _finite(mh) else "any horizon"
+
+
+def _delay_trace(results: Results) -> dict[str, Any] | None:
+    """What the section "Across the link's delay" shows (None without a ``delay_trace`` section):
+    where the delays came from, the verdicts, the two tables, the figure's caption."""
+    dt = results.sections.get("delay_trace")
+    if not isinstance(dt, Mapping):
+        return None
+    bins = [
+        {"label": str(b.get("label", f"bin {i + 1}")), "range": _bin_range(b), "n": _fmt(b.get("n"))}
+        for i, b in enumerate(dt.get("bins") or [])
+    ]
+    nb = len(bins)
+    ranking = dt.get("ranking") or {}
+    mcs = dt.get("mcs") or {}
+    rank_bins = list(ranking.get("bins") or []) + [[]] * nb
+    mcs_bins = list(mcs.get("bins") or []) + [None] * nb
+    mcs_all = set(mcs.get("overall") or [])
+    error_rows, calib_rows = [], []
+    for r in dt.get("models") or []:
+        key = _dt_key(r)
+        o = r.get("overall") or {}
+        per = list(r.get("bins") or []) + [None] * nb
+        ci = _deg_interval(o.get("mse_lo"), o.get("mse_hi"), ".3f")
+        cells = [
+            {
+                "text": _fmt(_num(o.get("rmse_deg")), ".3f")
+                + (f" ({ci})" if ci else "")
+                + ("†" if key in mcs_all else ""),
+                "mcs": key in mcs_all,
+            }
+        ]
+        for i in range(nb):
+            st, ranked, inc = per[i], rank_bins[i] or [], set(mcs_bins[i] or [])
+            if not st:
+                cells.append({"text": "–", "mcs": False})
+                continue
+            rank = f" ({ranked.index(key) + 1})" if key in ranked else ""
+            cells.append(
+                {
+                    "text": f"{_fmt(_num(st.get('rmse_deg')), '.3f')}{rank}" + ("†" if key in inc else ""),
+                    "mcs": key in inc,
+                }
+            )
+        error_rows.append(
+            {
+                "model": key,
+                "how": _dt_how(r, dt),
+                "cells": cells,
+                "spike_cost": _fmt(_num(r.get("spike_cost_deg")), "+.3f"),
+            }
+        )
+        spike = per[nb - 1] if nb else None
+        calib_rows.append(
+            {
+                "model": key,
+                "over_all": _pct(o.get("over_threshold")),
+                "over_spike": _pct((spike or {}).get("over_threshold")),
+                "cover": [_pct(o.get("coverage95"))] + [_pct((per[i] or {}).get("coverage95")) for i in range(nb)],
+                "sd_ratio": _fmt(_num(o.get("sd_ratio")), ".2f"),
+            }
+        )
+    own, fixed = _dt_verdict(results, dt, bins)
+    first, last = (bins[0]["label"], bins[-1]["label"]) if bins else ("–", "–")
+    error_note = (
+        f"RMSE (deg) in each bin, the model's rank there in brackets; †: in {_mcs_words(results)} of that"
+        " bin (none in a bin with too few frames) and, under all frames, of all frames. All frames: the"
+        " RMSE and its 95 % interval (the square root of the MSE's). Spike cost: the RMSE in"
+        f" {last} minus the RMSE in {first}. Best over all frames first."
+    )
+    calib_note = (
+        f"> {_fmt(_num(dt.get('threshold_deg')), 'g')}°: the share of frames whose error exceeds it."
+        " cover95: the share of targets inside the model's 95 % prediction interval (– where the model"
+        " gives no variance). Spread ratio: √(mean forecast variance) / RMSE over all frames (1: the"
+        " variance matches the errors; below 1: the model is too sure of itself)."
+    )
+    skipped = [f"{s.get('model')}: {s.get('reason')}" for s in dt.get("skipped") or []]
+    return {
+        "source_lines": _dt_source_lines(dt),
+        "own": own,
+        "fixed": fixed,
+        "notes": _dt_notes(dt),
+        "bins": bins,
+        "spike": bins[-1] if bins else {"label": "–", "range": "–", "n": "–"},
+        "threshold": _fmt(_num(dt.get("threshold_deg")), "g"),
+        "mcs_words": _mcs_words(results),
+        "error_rows": error_rows,
+        "calib_rows": calib_rows,
+        "skipped": skipped,
+        "caption": _DELAY_TRACE_CAPTION,
+        "error_note": error_note,
+        "calib_note": calib_note,
+    }
+
+
+#: How the error-against-delay figure is read.
+_DELAY_TRACE_CAPTION = (
+    "Test RMSE in each bin of the delay (the scored frames whose own delay D lies between the"
+    " quantiles of D named below each bin, with their number n), one panel per stream the models read,"
+    " one colour per model as in the figure of the error against lookahead; dashed: classical filters,"
+    " solid: learned models; bands: 95 % intervals; a gap: no frames in the bin. The RMSE axis is"
+    " logarithmic and the same in every panel. The calibration panel: the share of targets inside the"
+    " 95 % prediction interval of the models that give a forecast variance, by bin, one marker per"
+    " stream; dotted: the nominal 0.95 (below it the interval is too narrow)."
+)
+
+
+def _delay_trace_panels(results: Results) -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[str]]:
+    """The error-against-delay figure's panels: one per stream, each model's RMSE (deg) and its
+    interval per delay bin; the calibration series (the models with a coverage in some bin);
+    the x labels of the bins."""
+    dt = results.sections.get("delay_trace") or {}
+    models = list(dt.get("models") or [])
+    bins = list(dt.get("bins") or [])
+    labels = [f"{_bin_range(b)}\nn = {_fmt(b.get('n'))}" for b in bins]
+    panels, calib = [], []
+    for stream in _stream_order(results, models):
+        series = []
+        for r in sorted((r for r in models if r.get("stream") == stream), key=lambda r: str(r.get("model"))):
+            per = (list(r.get("bins") or []) + [None] * len(bins))[: len(bins)]
+            series.append(
+                {
+                    "model": r["model"],
+                    "family": r.get("family"),
+                    "rmse": [_num((st or {}).get("rmse_deg")) for st in per],
+                    "lo": [_rmse_deg((st or {}).get("mse_lo")) for st in per],
+                    "hi": [_rmse_deg((st or {}).get("mse_hi")) for st in per],
+                }
+            )
+            cover = [_num((st or {}).get("coverage95")) for st in per]
+            if any(math.isfinite(c) for c in cover):
+                calib.append({"model": r["model"], "family": r.get("family"), "stream": stream, "cover": cover})
+        panels.append({"stream": stream, "series": series})
+    return panels, calib, labels
+
+
+def _delay_trace_colours(plt: Any, lookahead: list[dict[str, Any]], panels: list[dict[str, Any]]) -> dict[str, Any]:
+    """Each model's colour in the error-against-delay figure: the one it has in the error-against-
+    lookahead figure (``lookahead``: that figure's panels), then, for a model scored only across
+    the delay, the next ones."""
+    order = _model_order(s for p in lookahead for s in p["series"])
+    named = {name for _, name in order}
+    order += [k for k in _model_order(s for p in panels for s in p["series"]) if k[1] not in named]
+    return _model_colours(plt, order)
+
+
+def _delay_trace_figure(
+    plt: Any,
+    panels: list[dict[str, Any]],
+    calib: list[dict[str, Any]],
+    labels: list[str],
+    colours: Mapping[str, Any],
+) -> Any:
+    """RMSE (deg, log) per delay bin, one panel per stream, intervals as bands, one colour per
+    model (``colours``); then the calibration panel: the 95 % coverage per bin of the models that
+    give a variance, with the nominal 0.95. One legend for all, in a free cell of the grid if it
+    fits there without touching a panel, else below the grid."""
+    streams = [p["stream"] for p in panels]
+    markers = {s: _STREAM_MARKERS[i % len(_STREAM_MARKERS)] for i, s in enumerate(streams)}
+    n = len(panels) + bool(calib)
+    ncols = min(3, n)
+    nrows = math.ceil(n / ncols)
+    free = nrows * ncols - n
+    height = 2.9 * nrows
+    fig, axes = plt.subplots(nrows, ncols, figsize=(9.4, height), squeeze=False)
+    cells = list(axes.flat)
+    x = np.arange(len(labels), dtype=float)
+    ylim = _log_limits([v for p in panels for s in p["series"] for v in (*s["rmse"], *s["lo"], *s["hi"])], 0.08, 0.08)
+    models = _model_order(s for p in panels for s in p["series"])
+    for ax, panel in zip(cells, panels):
+        for s in panel["series"]:
+            c = colours.get(s["model"], "0.4")
+            ls = "-" if s["family"] == "learned" else "--"
+            ax.plot(x, s["rmse"], marker=markers[panel["stream"]], ms=3.5, lw=1.2, ls=ls, color=c)
+            lo, hi = np.asarray(s["lo"], float), np.asarray(s["hi"], float)
+            ok = np.isfinite(lo) & np.isfinite(hi) & (lo > 0)
+            if ok.any():  # contiguous bins only: a band never bridges a bin without an interval
+                ax.fill_between(x, np.where(ok, lo, 1.0), np.where(ok, hi, 1.0), where=ok, color=c, alpha=0.13, lw=0)
+        ax.set_title(_tex(f"stream {panel['stream']}"), fontsize=9)
+        ax.set_yscale("log")
+        ax.set_ylim(ylim)
+        _plain_log_ticks(ax.yaxis)
+        ax.set_ylabel("test RMSE (deg)")
+    if calib:
+        ax = cells[len(panels)]
+        for s in calib:
+            ls = "-" if s["family"] == "learned" else "--"
+            ax.plot(
+                x, s["cover"], marker=markers[s["stream"]], ms=3.5, lw=1.2, ls=ls, color=colours.get(s["model"], "0.4")
+            )
+        ax.axhline(0.95, color="0.3", ls=":", lw=1)
+        ax.set_ylim(0, 1.04)
+        ax.set_title("calibration: 95 % interval coverage", fontsize=9)
+        ax.set_ylabel("share inside the interval")
+    for ax in cells[:n]:
+        ax.set_xticks(x, [_tex(lab) for lab in labels], fontsize=7)
+        ax.set_xlim(-0.3, len(labels) - 0.7)
+        ax.grid(True, which="both", alpha=0.25)
+        ax.set_xlabel("delay D of the frame", fontsize=8)
+    for ax in cells[n:]:
+        ax.axis("off")
+    handles = [plt.Line2D([], [], color=colours.get(name, "0.4"), lw=1.6, label=_tex(name)) for _, name in models]
+    handles += [
+        plt.Line2D([], [], color="0.3", ls="--", lw=1.2, label="classical"),
+        plt.Line2D([], [], color="0.3", ls="-", lw=1.2, label="learned"),
+        plt.Rectangle((0, 0), 1, 1, color="0.3", alpha=0.2, lw=0, label="95 % interval"),
+    ]
+    calib_streams = list(dict.fromkeys(s["stream"] for s in calib))
+    if len(calib_streams) > 1:  # which line of the calibration panel is which stream
+        handles += [
+            plt.Line2D([], [], ls="", marker=markers[s], ms=5, color="0.3", label=_tex(f"stream {s}"))
+            for s in calib_streams
+        ]
+    if calib:
+        handles.append(plt.Line2D([], [], color="0.3", ls=":", lw=1, label="nominal 0.95"))
+    panels_on = cells[:n]
+    if free:
+        fig.tight_layout()
+        boxes = [ax.get_position() for ax in cells[n:]]
+        x0, y0 = min(b.x0 for b in boxes), min(b.y0 for b in boxes)
+        y1 = max(b.y1 for b in boxes)
+        legend = fig.legend(
+            handles=handles,
+            loc="center",
+            bbox_to_anchor=(x0, y0, 1.0 - x0, y1 - y0),
+            fontsize=8,
+            frameon=False,
+            ncol=free * (2 if len(handles) > 9 else 1),
+            handlelength=1.8,
+            columnspacing=1.0,
+        )
+        fig.canvas.draw()
+        box = legend.get_window_extent()
+        inside = fig.bbox.x0 - 1 <= box.x0 and box.x1 <= fig.bbox.x1 + 1 and fig.bbox.y0 - 1 <= box.y0
+        if inside and not any(box.overlaps(ax.get_tightbbox()) for ax in panels_on):
+            return fig
+        legend.remove()  # too big for the free cells: below the grid instead
+    rows = math.ceil(len(handles) / 5)
+    below = 0.12 + 0.18 * rows
+    fig.set_size_inches(9.4, height + below)
+    fig.tight_layout(rect=(0, below / (height + below), 1, 1))
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), fontsize=8, frameon=False, ncol=5)
+    return fig
+
+
 # -- figures -----------------------------------------------------------------------------------
 #: How the mode-probability panel names an IMM's motion models (``estimators.MotionModel``).
 _MODE_WORDS = {"hold": "hold", "cv": "move (CV)", "ca": "accelerate (CA)", "damped": "damped"}
@@ -575,6 +1026,13 @@ def _figures(results: Results) -> dict[str, bytes]:
     if panels:
         fig = _lookahead_figure(plt, panels, [p["m"] for p in cost], results.dataset["fps"])
         save("error_vs_lookahead.png", fig, tight=False)
+    # across the link's time-varying delay: each model's error by delay bin, with the colour it
+    # has in the lookahead figure (a model only scored here gets one after those)
+    dt_panels, dt_calib, dt_labels = _delay_trace_panels(results)
+    if any(p["series"] for p in dt_panels) and dt_labels:
+        colours = _delay_trace_colours(plt, panels, dt_panels)
+        fig = _delay_trace_figure(plt, dt_panels, dt_calib, dt_labels, colours)
+        save("error_vs_delay.png", fig, tight=False)
 
     # trajectories of the leading models and IMM mode probabilities
     # show the lookahead that compensates the link delay (else the smallest one)
@@ -909,7 +1367,7 @@ def _ordinal(k: int) -> str:
 
 
 #: The figures ``report.md`` shows under the verdict rather than in its closing list.
-_TOP_FIGURES = ("accuracy_vs_cost.png", "error_vs_lookahead.png")
+_TOP_FIGURES = ("accuracy_vs_cost.png", "error_vs_lookahead.png", "error_vs_delay.png")
 
 
 def _markdown(ctx: dict[str, Any]) -> str:
@@ -935,6 +1393,7 @@ def _markdown(ctx: dict[str, Any]) -> str:
     if "error_vs_lookahead.png" in ctx["figure_names"]:
         L += ["", "## Error against lookahead", "", "![error against lookahead](figures/error_vs_lookahead.png)", ""]
         L += [_md(ctx["lookahead_caption"])]
+    L += _markdown_delay_trace(ctx)
     L += [
         "",
         "## Paper's Table 2 beside ours (test MSE / MAE on min-max normalised ψ, m = 1)",
@@ -1024,6 +1483,47 @@ def _markdown(ctx: dict[str, Any]) -> str:
     return "\n".join(L) + "\n"
 
 
+def _markdown_delay_trace(ctx: dict[str, Any]) -> list[str]:
+    """The section "Across the link's delay" of ``report.md`` (nothing without a delay trace)."""
+    dt = ctx["delay_trace"]
+    if not dt:
+        return []
+
+    def row(*cells: Any) -> str:
+        return "| " + " | ".join(_md(c) for c in cells) + " |"
+
+    bins = dt["bins"]
+    heads = [f"{b['label']}: {b['range']}, n = {b['n']}" for b in bins]
+    L = ["", "## Across the link's delay", "", " ".join(_md(s) for s in dt["source_lines"])]
+    L += ["", "**At each frame's own delay**", ""] + [f"- {_md(s)}" for s in dt["own"]]
+    L += ["", "**At one fixed delay (the fixed-lookahead evaluation)**", ""] + [f"- {_md(s)}" for s in dt["fixed"]]
+    for s in dt["notes"]:
+        L += ["", _md(s)]
+    if "error_vs_delay.png" in ctx["figure_names"]:
+        L += ["", "![error against delay](figures/error_vs_delay.png)", "", _md(dt["caption"])]
+    if dt["error_rows"]:
+        L += ["", "### Errors by delay", "", _md(dt["error_note"]), ""]
+        L += [row("model", "how", "all frames: RMSE (deg), 95 % interval", *heads, "spike cost (deg)")]
+        L += ["|" + "---|" * (4 + len(bins))]
+        L += [row(r["model"], r["how"], *(c["text"] for c in r["cells"]), r["spike_cost"]) for r in dt["error_rows"]]
+        L += ["", "### Large errors and calibration by delay", "", _md(dt["calib_note"]), ""]
+        L += [
+            row(
+                "model",
+                f"> {dt['threshold']}°, all frames (%)",
+                f"> {dt['threshold']}°, {dt['spike']['label']} (%)",
+                "cover95, all frames (%)",
+                *(f"cover95, {h}" for h in heads),
+                "spread ratio",
+            )
+        ]
+        L += ["|" + "---|" * (5 + len(bins))]
+        L += [row(r["model"], r["over_all"], r["over_spike"], *r["cover"], r["sd_ratio"]) for r in dt["calib_rows"]]
+    if dt["skipped"]:
+        L += ["", "Not scored across the delay:", ""] + [f"- {_md(s)}" for s in dt["skipped"]]
+    return L
+
+
 def _markdown_mapping(ctx: dict[str, Any]) -> list[str]:
     """The mapping comparison and the glove PCA of ``report.md``."""
     L: list[str] = []
@@ -1099,6 +1599,7 @@ def _context(results: Results, figs: dict[str, bytes]) -> dict[str, Any]:
         "figure_names": list(figs),
         "cost_caption": _cost_caption(_cost_panels(results)) if results.rows else "",
         "lookahead_caption": _LOOKAHEAD_CAPTION,
+        "delay_trace": None if mapping_only else _delay_trace(results),
         "machine": results.machine,
     }
     if mapping_only:  # the ψ parts of the report are empty: nothing was predicted or scored
