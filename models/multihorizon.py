@@ -4,24 +4,45 @@ The paper's encoder (``models.encoder``) forecasts one lookahead m, fixed when i
 compare it with the filters at varying horizons (issue 17) one would train one encoder per m.
 :class:`MultiHorizonEncoderPredictor` is the same network — the same blocks, pooling and MLP
 head, built by :class:`~models.encoder.EncoderNet` — whose last linear layer has M outputs
-instead of one, trained once on the targets ψ[n + 1], …, ψ[n + M] (the loss: the mean over the
-horizons of the MSE on min-max scaled ψ, what :func:`models.training.train` computes for
-targets of M columns). Everything else is the encoder's: the windows of r frames, the missing
-data (forward fill, NaN before the first observation), the ring buffer and the numpy plan of
-``step`` (``EncoderPlan.vector``: the head's last layer has M rows), checkpoints.
+instead of one, trained once for the horizons h = 1 … M. Everything else is the encoder's: the
+windows of r frames, the missing data (forward fill, NaN before the first observation), the
+ring buffer and the numpy plan of ``step`` (``EncoderPlan.vector``: the head's last layer has M
+rows), checkpoints.
+
+What it learns differs from the paper encoder's, because one loss serves M horizons whose errors
+differ by a factor of 30 or more (ψ moves ~h times as far in h frames). Trained on ψ[n + h] on
+one shared min-max scale of ψ (as the paper encoder is), the far horizons' errors made the loss,
+the near ones were neglected, and the forecast at h = 1 was worse than persistence. So, with
+x_last the window's last (forward-filled) value:
+
+- targets: the displacements d_h = ψ[n + h] − x_last, each divided by s_h, its RMS over the
+  training windows (:func:`_displacement_scaler`) — persistence's RMS error at h. The loss, the
+  mean over h of the MSE of the scaled outputs, is the mean over h of each horizon's MSE
+  relative to persistence's: every horizon counts alike, and a network whose outputs are 0 is
+  persistence at every horizon (the forecast is x_last + s_h · output h);
+- input: the window relative to its last value, (ψ[n − j] − x_last) / s, s the power of two
+  nearest those values' RMS (:func:`_input_scaler`, kept as ``x_scaler_``: ψ ↦ ψ / s). The
+  network then sees the motion at its own scale (of order 1) rather than a level on a range
+  ~100 times the motion of a frame, and forecasts the same motion alike wherever ψ is; s being a
+  power of two, the scaling is exact, and h = 0 is the last observation bit for bit.
+
+On the default synthetic world (M = 24 at 30 fps, ψ_vis) this took the test RMSE at m = 1 from
+2.59° to 0.74° (persistence 1.53°, the paper encoder trained at m = 1 1.17°) and at m = 3 from
+2.82° to 1.53° (paper encoder 2.09°); the displacement targets alone (absolute input) gave
+0.80° and 1.78°.
 
 It takes a horizon in seconds, as the filters do (``takes_horizon``, ``estimators.interface``):
 ``step(z, horizon=τ)``, ``predict_series(series, horizons)`` (one τ per frame) and
 ``forecast_at(τ)`` (from the current window, without stepping). τ becomes h = τ / dt frames,
 dt = 1 / ``fps`` (the training data's frame rate, checked at ``fit``), and the forecast at h is
-the linear interpolation between the outputs ⌊h⌋ and ⌈h⌉:
+the linear interpolation between the forecasts at ⌊h⌋ and ⌈h⌉:
 
-- h a whole number k in 1 … M: output k exactly (within ``HORIZON_SNAP`` = 1e-9 frames of a
-  whole number h is that number, as the filters split a horizon, so that τ = k·dt lands on
-  output k despite the rounding of k·dt / dt);
+- h a whole number k in 1 … M: x_last + displacement k exactly (within ``HORIZON_SNAP`` =
+  1e-9 frames of a whole number h is that number, as the filters split a horizon, so that
+  τ = k·dt lands on displacement k despite the rounding of k·dt / dt);
 - 0 ≤ h < 1: between the window's last observation (h = 0: persistence, the last finite
-  observation, what the network's input ends with) and output 1;
-- h > M: clamped to M — output M — and counted in
+  observation, exactly: displacement 0) and x_last + displacement 1;
+- h > M: clamped to M — x_last + displacement M — and counted in
   :attr:`~MultiHorizonEncoderPredictor.n_clamped`: the network was not trained beyond M, and an
   evaluation must know it was asked (:meth:`~MultiHorizonEncoderPredictor.beyond_range` says
   beforehand which horizons will be clamped);
@@ -37,6 +58,7 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -47,7 +69,8 @@ from estimators._models import HORIZON_SNAP, split_horizon
 from estimators.interface import Series
 from estimators.saving import config_from_dict, config_to_dict
 from models.encoder import EncoderConfig, EncoderNet, EncoderPredictor, fill_missing
-from models.pipeline import sliding_targets, sliding_windows
+from models.pipeline import MinMaxScaler, sliding_targets, sliding_windows
+from models.training import ScalingMode, TrainData
 
 __all__ = ["MultiHorizonEncoderPredictor", "nearest_trained"]
 
@@ -93,6 +116,66 @@ def nearest_trained(horizon_s: ArrayLike, fps: float, trained_ms: Sequence[int])
     return int(best) if best.ndim == 0 else best
 
 
+@dataclass(frozen=True)
+class _GivenScalers(TrainData):
+    """Training samples whose scalers the predictor fitted itself: ``train`` uses these instead
+    of fitting min-max scalers (a displacement is scaled by its RMS, not by its range)."""
+
+    scalers: tuple[MinMaxScaler, MinMaxScaler] | None = None
+
+    def fit_scalers(self) -> tuple[MinMaxScaler, MinMaxScaler]:
+        assert self.scalers is not None
+        return self.scalers
+
+
+def _power_of_two(v: float) -> float:
+    """The power of two nearest ``v`` (> 0) on a log scale; 1 where ``v`` is 0 or not finite."""
+    if not (math.isfinite(v) and v > 0.0):
+        return 1.0
+    return math.ldexp(1.0, round(math.log2(v)))
+
+
+def _scaler(min_: ArrayLike, scale: ArrayLike) -> MinMaxScaler:
+    """A fitted ``MinMaxScaler`` x ↦ (x − min_) / scale (0-d arrays: the scalar form)."""
+    sc = MinMaxScaler(allow_constant=True)
+    sc.min_, sc.scale_ = np.asarray(min_, dtype=np.float64), np.asarray(scale, dtype=np.float64)
+    return sc
+
+
+def _input_scaler(windows: NDArray[np.float64]) -> MinMaxScaler:
+    """The scalar scaler of a multi-horizon encoder's input: ψ ↦ ψ / s (rad → net units).
+
+    s is the power of two nearest the RMS of the windows' values relative to their last one
+    (ψ[n − j] − ψ[n], j = 1 … r − 1), so that the network's relative inputs are of order 1 and
+    the scaling is exact in binary floating point: ``transform`` then ``inverse_transform``
+    gives back the same float, and a forecast at h = 0 is the last observation bit for bit.
+
+    Parameters
+    ----------
+    windows : ndarray, shape (W, r)
+        Filled training windows (rad).
+    """
+    rel = windows[:, :-1] - windows[:, -1:]  # (W, r − 1)
+    rms = float(np.sqrt(np.mean(rel**2))) if rel.size else 0.0
+    return _scaler(0.0, _power_of_two(rms))
+
+
+def _displacement_scaler(disp: NDArray[np.float64]) -> MinMaxScaler:
+    """The per-horizon scaler of a multi-horizon encoder's targets: d_h ↦ d_h / s_h.
+
+    s_h is the RMS over the training windows of the displacement d_h = ψ[n + h] − x_last
+    (x_last the window's last, forward-filled value): persistence's RMS error at h on those
+    windows (1 where it is 0). No centring, so that an output of 0 is persistence.
+
+    Parameters
+    ----------
+    disp : ndarray, shape (W, M)
+        The training windows' displacements (rad).
+    """
+    rms = np.sqrt(np.mean(disp**2, axis=0))  # (M,)
+    return _scaler(np.zeros(disp.shape[1]), np.where(np.isfinite(rms) & (rms > 0.0), rms, 1.0))
+
+
 class MultiHorizonEncoderPredictor(EncoderPredictor):
     """ψ̂[n + h] for any horizon h ≤ M from the last r observations of one ψ stream.
 
@@ -101,8 +184,8 @@ class MultiHorizonEncoderPredictor(EncoderPredictor):
     window : int
         r, frames per input window (as the paper encoder: 10 for ψ_vis, 20 for ψ_kin).
     max_lookahead : int
-        M ≥ 1, the furthest horizon trained (frames): the net's M outputs are ψ̂[n + 1] …
-        ψ̂[n + M].
+        M ≥ 1, the furthest horizon trained (frames): the net's M outputs are the displacements
+        ψ̂[n + h] − x_last, h = 1 … M.
     lookahead : int
         m, 1 ≤ m ≤ M: the horizon (frames) of ``step(z)`` and ``predict_series(series)`` when
         no horizon is given, and the ``lookahead`` the evaluation scores it at.
@@ -119,24 +202,33 @@ class MultiHorizonEncoderPredictor(EncoderPredictor):
     Attributes
     ----------
     net_ : EncoderNet
-        With ``outputs = M``.
+        With ``outputs = M``; its input is the window relative to its last value, its outputs
+        the M scaled displacements (module docstring).
     x_scaler_ : MinMaxScaler
-        One scalar min-max scaler of ψ over the training windows and all their M targets.
+        Scalar: ψ ↦ ψ / s (:func:`_input_scaler`; ``min_`` = 0, ``scale_`` = s, a power of two).
+    y_scaler_ : MinMaxScaler
+        Per horizon: d_h ↦ d_h / s_h (:func:`_displacement_scaler`; ``min_`` = 0, ``scale_`` the
+        M RMS displacements of the training windows).
     val_mse_by_horizon_, val_mse_persistence_by_horizon_ : list of float or None
-        On the validation windows of ``fit`` (rad²), for h = 1 … M: the MSE of output h and of
-        persistence. ``val_mse_`` and ``val_mse_persistence_`` are their entries at m, the
-        values the paper encoder reports at its m. None without validation windows.
+        On the validation windows of ``fit`` (rad²), for h = 1 … M: the MSE of the forecast at
+        h and of persistence. None without validation windows.
+    val_mse_, val_mse_persistence_ : float or None
+        Their entries at the *current* ``lookahead`` m (read-only; None for m outside 1 … M or
+        without validation): what :meth:`training_summary` reports as ``val_mse`` and
+        ``val_mse_persistence``, as the paper encoder reports them at its m.
 
     Notes
     -----
     ``fit`` trains on every window of r frames whose M targets ψ[n + 1] … ψ[n + M] are all
     finite (the series' reference ``psi``, or the stream itself) and whose last frame has seen
-    a finite observation: the windows a single-m encoder at m = M trains on.
+    a finite observation: the windows a single-m encoder at m = M trains on. The loss is the
+    mean over the horizons of the MSE of the scaled displacements, i.e. of each horizon's MSE
+    relative to persistence's on the training windows: every horizon counts alike.
 
-    Per-session state: the encoder's ring buffer and, after each step, the M outputs of the
-    current window, which ``forecast_at(τ)`` interpolates (module docstring) without changing
-    them (NaN before the session's first observation: there is no prior), and the count
-    :attr:`n_clamped`. ``step(z, horizon=τ)`` is ``step(z)`` then ``forecast_at(τ)``;
+    Per-session state: the encoder's ring buffer and, after each step, the M displacements of
+    the current window, which ``forecast_at(τ)`` interpolates (module docstring) without
+    changing them (NaN before the session's first observation: there is no prior), and the
+    count :attr:`n_clamped`. ``step(z, horizon=τ)`` is ``step(z)`` then ``forecast_at(τ)``;
     ``predict_series(series, horizons)`` equals the loop of ``step(z[n], horizons[n])`` (to
     float32 rounding: it runs torch in batches, ``step`` the numpy plan), :attr:`n_clamped`
     included, and leaves the state as after the last frame.
@@ -169,7 +261,9 @@ class MultiHorizonEncoderPredictor(EncoderPredictor):
         super().__init__(window, lookahead, config, train_config, name)
         self.max_lookahead = int(max_lookahead)
         self.fps = float(fps)
-        self._y: NDArray[np.float64] | None = None  # the M scaled outputs of the current window
+        self._y: NDArray[np.float64] | None = None  # the M displacements (rad) of the current window
+        self._dscale = np.ones(self.max_lookahead)  # y_scaler_'s, from the first reset after a fit
+        self._dmin = np.zeros(self.max_lookahead)
         self._clamped = 0
 
     # -- parameters / checkpoints --------------------------------------------------------------
@@ -194,6 +288,18 @@ class MultiHorizonEncoderPredictor(EncoderPredictor):
 
     def _build_net(self, generator: torch.Generator | None) -> EncoderNet:
         return EncoderNet(self.window, self.config, generator, outputs=self.max_lookahead)
+
+    def _after_load(self) -> None:
+        sy = self.y_scaler_
+        if sy is None or sy is self.x_scaler_ or np.shape(sy.scale_) != (self.max_lookahead,):
+            # a checkpoint of the earlier parametrisation (ψ[n + h] on the input's min-max scale):
+            # its weights would be read as displacements, every forecast silently wrong
+            raise ValueError(
+                f"{self.name}: the checkpoint's scalers.y is not one scale per horizon"
+                f" ({self.max_lookahead}): it holds a multi-horizon encoder trained on absolute ψ"
+                " on one shared scale, before forecasts became displacements; retrain it"
+            )
+        super()._after_load()
 
     # -- horizons ------------------------------------------------------------------------------
     @property
@@ -225,7 +331,7 @@ class MultiHorizonEncoderPredictor(EncoderPredictor):
         return k + f
 
     def beyond_range(self, horizons: ArrayLike) -> NDArray[np.bool_]:
-        """Which horizons (s) lie beyond M frames, where the forecast is clamped to output M."""
+        """Which horizons (s) lie beyond M frames, where the forecast is clamped to the one at M."""
         return self.horizon_frames(horizons) > self.max_lookahead
 
     def _split(self, tau: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -242,12 +348,17 @@ class MultiHorizonEncoderPredictor(EncoderPredictor):
         if k > M or (k == M and f > 0.0):
             self._clamped += 1
             k, f = M, 0.0
+        return self._forecast(k, f)
+
+    def _forecast(self, k: int, f: float) -> float:
+        """x_last + the displacement k + f frames ahead (0 ≤ k ≤ M, f = 0 at k = M), linear
+        between displacement k (0 at k = 0: persistence) and k + 1."""
         y = self._y
         if y is None:  # nothing observed yet
             return math.nan
-        lo = self._last if k == 0 else float(y[k - 1])  # output 0: the window's last value
-        hi = float(y[min(k, M - 1)])  # output k + 1 (or M, at k = M, where f = 0)
-        return (lo + f * (hi - lo)) * self._scale + self._mn
+        lo = 0.0 if k == 0 else float(y[k - 1])  # displacement 0: the window's last value
+        hi = float(y[min(k, self.max_lookahead - 1)])  # displacement k + 1 (or M, at k = M, where f = 0)
+        return (self._last * self._scale + self._mn) + (lo + f * (hi - lo))
 
     # -- the interface's horizon hooks (τ checked by BasePredictor) -----------------------------
     def _step_at(self, z: float | ArrayLike, tau: float) -> float:
@@ -291,8 +402,27 @@ class MultiHorizonEncoderPredictor(EncoderPredictor):
 
     def _fit(self, train: list[Series], val: list[Series] | None) -> None:
         self._check_rate([*train, *(val or [])])
-        xv, yv = self._fit_windows(train, val, f"{self.window} + {self.max_lookahead} frames, M finite targets")
-        self.val_mse_ = self.val_mse_persistence_ = None
+        x, y = self._windows(train)
+        if x.shape[0] == 0:
+            raise ValueError(
+                f"{self.name}: no training window (each needs {self.window} + {self.max_lookahead} frames,"
+                " M finite targets and an observation before its end)"
+            )
+        xv = yv = None
+        if val:
+            xv, yv = self._windows(val)
+            if xv.shape[0] == 0:
+                xv = yv = None
+        disp = y - x[:, -1:]  # (W, M): ψ[n + h] − x_last
+        data = _GivenScalers(
+            (x - x[:, -1:])[..., None],  # (W, r, 1): ψ relative to x_last; x_scaler_ divides by s
+            disp,
+            None if xv is None else (xv - xv[:, -1:])[..., None],
+            None if yv is None or xv is None else yv - xv[:, -1:],
+            scaling=ScalingMode.PER_FEATURE,
+            scalers=(_input_scaler(x), _displacement_scaler(disp)),
+        )
+        self._fit_net(data)
         self.val_mse_by_horizon_ = self.val_mse_persistence_by_horizon_ = None
         if xv is not None and yv is not None:
             mse = np.mean((self._predict_windows(xv) - yv) ** 2, axis=0)  # (M,) rad²
@@ -300,17 +430,35 @@ class MultiHorizonEncoderPredictor(EncoderPredictor):
             pers = np.mean((xv[:, -1:] - yv) ** 2, axis=0)  # (M,)
             self.val_mse_by_horizon_ = [float(v) for v in mse]
             self.val_mse_persistence_by_horizon_ = [float(v) for v in pers]
-            self.val_mse_ = float(mse[self.lookahead - 1])
-            self.val_mse_persistence_ = float(pers[self.lookahead - 1])
+
+    def _at_lookahead(self, values: list[float] | None) -> float | None:
+        m = self.lookahead
+        return None if values is None or not 1 <= m <= len(values) else values[m - 1]
+
+    @property  # type: ignore[override]
+    def val_mse_(self) -> float | None:
+        """The validation MSE (rad²) at the current ``lookahead`` (``val_mse_by_horizon_``)."""
+        return self._at_lookahead(self.val_mse_by_horizon_)
+
+    @property  # type: ignore[override]
+    def val_mse_persistence_(self) -> float | None:
+        """Persistence's validation MSE (rad²) at the current ``lookahead``."""
+        return self._at_lookahead(self.val_mse_persistence_by_horizon_)
+
+    def _displacements(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The M forecast displacements (rad) of filled, unscaled windows, (W, r) -> (W, M)."""
+        xs = self.x_scaler_.transform(w)  # type: ignore[union-attr]  # (W, r), as step scales them
+        u = (xs - xs[:, -1:]).astype(np.float32)  # relative to the last value, as step forms it
+        return self.y_scaler_.inverse_transform(self._forward_scaled(u))  # type: ignore[union-attr]
 
     def _predict_windows(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
         """ψ̂[n + 1 … n + M] of filled, unscaled windows, (W, r) -> (W, M) rad."""
-        xs = self.x_scaler_.transform(w).astype(np.float32)  # type: ignore[union-attr]  # (W, r)
-        return self.y_scaler_.inverse_transform(self._forward_scaled(xs))  # type: ignore[union-attr]
+        return w[:, -1:] + self._displacements(w)
 
     def _summary_extra(self) -> dict[str, Any]:
         return {
-            **super()._summary_extra(),
+            "val_mse": self.val_mse_,  # at the current lookahead: a copy set to another m reports it
+            "val_mse_persistence": self.val_mse_persistence_,
             "max_lookahead": self.max_lookahead,
             "val_mse_by_horizon": self.val_mse_by_horizon_,
             "val_mse_persistence_by_horizon": self.val_mse_persistence_by_horizon_,
@@ -321,14 +469,22 @@ class MultiHorizonEncoderPredictor(EncoderPredictor):
         super()._reset()
         self._y = None
         self._clamped = 0
+        sc = self.y_scaler_
+        if sc is not None:
+            self._dscale = np.asarray(sc.scale_, dtype=np.float64) * np.ones(self.max_lookahead)
+            self._dmin = np.asarray(sc.min_, dtype=np.float64) * np.ones(self.max_lookahead)
+
+    def _outputs(self, window: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The M displacements (rad) of one scaled window (r,) by the numpy plan."""
+        y = self.net_.numpy_plan().vector(window - window[-1])  # type: ignore[union-attr]  # (M,) scaled
+        return y * self._dscale + self._dmin
 
     def _step(self, z: float | ArrayLike) -> float:
         window = self._push(z)
         if window is None:  # nothing observed yet
             return math.nan
-        y = self.net_.numpy_plan().vector(window)  # type: ignore[union-attr]  # (M,) scaled
-        self._y = y
-        return float(y[self.lookahead - 1]) * self._scale + self._mn
+        self._y = self._outputs(window)
+        return self._forecast(min(self.lookahead, self.max_lookahead), 0.0)
 
     def _predict_series(self, series: Series) -> NDArray[np.float64]:
         n = len(series)
@@ -344,25 +500,27 @@ class MultiHorizonEncoderPredictor(EncoderPredictor):
         f = np.where(beyond, 0.0, f)
         z = series.z[:, 0]
         out = np.full(len(series), np.nan)
-        forward = self._series_forward(z)
-        if forward is None:
+        self._check_net()
+        filled, seen = fill_missing(z)
+        if not seen.any():
             return out
-        scaled, filled, seen = forward
-        sc = self.x_scaler_
-        # output 0 is the window's last value (persistence), outputs 1 … M the network's
-        table = np.concatenate([sc.transform(filled)[:, None], scaled], axis=1)  # type: ignore[union-attr]  # (N, M + 1)
+        r = self.window
+        padded = np.concatenate([np.full(r - 1, filled[0]), filled])  # before the start: first
+        w, _ = sliding_windows(padded, r, 0)  # (N, r), the window ending at each frame
+        # displacement 0 is persistence (the window's last value), 1 … M the network's
+        table = np.concatenate([np.zeros((len(series), 1)), self._displacements(w)], axis=1)  # (N, M + 1)
         rows = np.arange(len(series))
         lo = table[rows, k]
         hi = table[rows, np.minimum(k + 1, M)]
-        pred = sc.inverse_transform(lo + f * (hi - lo))  # type: ignore[union-attr]
+        pred = filled + (lo + f * (hi - lo))
         out[seen] = pred[seen]
         self._replay_state(z)
         return out
 
     def _replay_state(self, z: NDArray[np.float64]) -> None:
         super()._replay_state(z)
-        if self._seen:  # the M outputs of the last window, as the step loop's last step left them
-            self._y = self.net_.numpy_plan().vector(self._buf[: self.window])  # type: ignore[union-attr]
+        if self._seen:  # the M displacements of the last window, as the step loop's last step left them
+            self._y = self._outputs(self._buf[: self.window])
 
     def __repr__(self) -> str:
         c = self.config

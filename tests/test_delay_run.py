@@ -83,9 +83,14 @@ def test_the_fixed_m_rows_do_not_change_with_a_trace(runs) -> None:
     assert a["rows"] == b["rows"] and a["statistics"] == b["statistics"]
     assert {r["lookahead"] for r in a["rows"] if r["model"] == "EncoderMH"} == {1, 2, 3}  # trained once, every m
     assert "delay_trace" in a and "delay_trace" not in b  # (results.json holds the sections at the top)
-    same = set(a) - {"delay_trace", "config", "delay", "executor"}
-    assert same == set(b) - {"config", "delay", "executor"}
+    same = set(a) - {"delay_trace", "config", "delay", "executor", "warnings"}
+    assert same == set(b) - {"config", "delay", "executor", "warnings"}
     assert {k: a[k] for k in same} == {k: b[k] for k in same}
+    # the warnings: those of the fixed-m run, and only the delay section's besides
+    delay_subjects = ("delay bin", "at each frame's delay")
+    ours = [w for w in a["warnings"] if w["code"] not in ("delay_bin_thin", "horizon_beyond_training")
+            and not w["subject"].startswith(delay_subjects)]  # fmt: skip
+    assert ours == b["warnings"]
     # the fixed-m delay analysis is at the trace's p50 and p95 (100 ms) instead of the recorded 90 ms
     assert a["delay"]["source"] == "the RTT trace's p50 and p95" and a["delay"]["entries"][0]["lookahead"] == 3
 

@@ -1,22 +1,29 @@
 """MultiHorizonEncoderPredictor: one network for ψ̂[n + 1] … ψ̂[n + M], interpolated between.
 
-1. Trained once, it matches at its own m a single-m ``EncoderPredictor`` at that m, within the
-   single-m net's training noise (its spread over weight seeds), on a learnable signal; a
-   network trained on wrong targets (shifted by a frame, every output on m = 1) does not.
-2. With M = 1 it *is* the paper encoder: the same weights, training and predictions, bit for
-   bit; the paper encoder itself is unchanged (its parameter counts, its one output).
-3. Horizons in seconds: at k / fps the output k exactly (checked against the torch forward of
+1. Trained once, it is no worse at its own m than a single-m ``EncoderPredictor`` at that m
+   (not beyond the single-m net's training noise, its spread over weight seeds) on a learnable
+   signal, at m = 3 of M = 5 and at the short horizons m = 1, 3 of M = 24, where a loss on one
+   shared scale of ψ let the far horizons drown the near ones; a network trained on wrong
+   targets (shifted by a frame, every output on m = 1) is worse.
+2. The parametrisation, by hand: the network sees the window relative to its last value over a
+   power of two s, and learns the displacements ψ[n + h] − x_last over persistence's RMS error
+   at h; a network whose outputs are 0 forecasts persistence, bit for bit, at every horizon.
+   The paper encoder itself is unchanged (its parameter counts, its one output).
+3. Horizons in seconds: at k / fps the forecast k exactly (checked against the torch forward of
    the window by hand), linear interpolation between, persistence at 0, continuity, clamping
    beyond M counted and flagged.
 4. ``predict_series`` equals the ``step`` loop (with and without horizons, missing first frames
    and gaps); the numpy plan of an M-output head is the torch forward (float64, 1e-9); a save /
-   load round trip; the predictor contract (``estimators.check_predictor``).
+   load round trip; the training summary at the current lookahead (as the runner sets it on a
+   copy); the predictor contract (``estimators.check_predictor``).
 """
 
 from __future__ import annotations
 
 import copy
 import doctest
+import functools
+import json
 import math
 from dataclasses import replace
 
@@ -35,8 +42,9 @@ from models import (
     nearest_trained,
     preset_config,
 )
+from models import base as base_module
 from models import multihorizon as multihorizon_module
-from models.encoder import EncoderNet, NormPlacement, Pooling
+from models.encoder import EncoderNet, NormPlacement, Pooling, fill_missing
 from models.pipeline import sliding_targets, sliding_windows
 
 torch.set_num_threads(1)
@@ -85,7 +93,7 @@ def fitted() -> MultiHorizonEncoderPredictor:
     return MultiHorizonEncoderPredictor(R, M, LOOKAHEAD, SMALL, QUICK, fps=FPS).fit(TRAIN, VAL)
 
 
-# -- 1. the same loss at its own m -------------------------------------------------------------
+# -- 1. no worse than the single-m net at its own m ------------------------------------------
 #: Both nets get the quick preset's schedule with 400 steps instead of 80: at 80 neither has
 #: learned the signal (the single-m seeds spread by 60 %), and a net trained a frame off is not
 #: yet told apart from the training noise.
@@ -112,16 +120,15 @@ class AllOnOne(MultiHorizonEncoderPredictor):
         return x, np.repeat(y[:, :1], y.shape[1], axis=1)
 
 
-@pytest.fixture(scope="module")
-def single_m_noise() -> list[float]:
-    """Test MSEs of the single-m encoder at m = 3 for weight seeds 0, 1, 2 (same data)."""
-    return [
-        mse_at(EncoderPredictor(R, LOOKAHEAD, SMALL, replace(SAME_BUDGET, seed=s)).fit(TRAIN, VAL), LOOKAHEAD)
-        for s in range(3)
-    ]
+@functools.cache
+def single_m_noise(m: int) -> tuple[float, ...]:
+    """Test MSEs of the single-m encoder at m for weight seeds 0, 1, 2 (same data)."""
+    return tuple(
+        mse_at(EncoderPredictor(R, m, SMALL, replace(SAME_BUDGET, seed=s)).fit(TRAIN, VAL), m) for s in range(3)
+    )
 
 
-def within_training_noise(mse: float, single: list[float]) -> tuple[bool, tuple[float, float]]:
+def within_training_noise(mse: float, single: tuple[float, ...]) -> tuple[bool, tuple[float, float]]:
     """Whether ``mse`` lies in the single-m seeds' range widened on each side by its own width
     (at least 20 % of their median): three seeds show the spread of the training noise, a fourth
     draw may fall a spread outside them."""
@@ -131,18 +138,30 @@ def within_training_noise(mse: float, single: list[float]) -> tuple[bool, tuple[
     return band[0] <= mse <= band[1], band
 
 
-@pytest.mark.parametrize("cls", [MultiHorizonEncoderPredictor, ShiftedTargets, AllOnOne], ids=lambda c: c.__name__)
-def test_the_multi_horizon_net_equals_the_single_m_net_at_its_own_m(cls, single_m_noise) -> None:
-    mh = cls(R, M, LOOKAHEAD, SMALL, SAME_BUDGET, fps=FPS).fit(TRAIN, VAL)
-    mse = mse_at(mh, LOOKAHEAD)
-    ok, band = within_training_noise(mse, single_m_noise)
-    persistence = float(np.mean(np.concatenate([s.psi[:-LOOKAHEAD] - s.psi[LOOKAHEAD:] for s in TEST]) ** 2))
-    assert max(single_m_noise) < 0.1 * persistence  # a learnable signal, learnt
-    msg = f"{cls.__name__}: test MSE {mse:.3g} rad², single-m seeds {np.round(single_m_noise, 6)}, band {band}"
-    if cls is MultiHorizonEncoderPredictor:
-        assert ok, msg
-    else:  # the broken targets: outside the training noise
-        assert not ok and mse > band[1], msg
+@pytest.mark.parametrize(
+    ("cls", "max_lookahead", "ms"),
+    [
+        (MultiHorizonEncoderPredictor, M, (LOOKAHEAD,)),
+        (MultiHorizonEncoderPredictor, 24, (1, 3)),  # short horizons of a long range: not neglected
+        (ShiftedTargets, M, (LOOKAHEAD,)),
+        (AllOnOne, M, (LOOKAHEAD,)),
+    ],
+    ids=lambda v: v.__name__ if isinstance(v, type) else str(v),
+)
+def test_the_multi_horizon_net_is_no_worse_than_the_single_m_net_at_its_own_m(cls, max_lookahead, ms) -> None:
+    mh = cls(R, max_lookahead, 1, SMALL, SAME_BUDGET, fps=FPS).fit(TRAIN, VAL)
+    for m in ms:
+        mh.lookahead = m
+        mse, single = mse_at(mh, m), single_m_noise(m)
+        ok, band = within_training_noise(mse, single)
+        persistence = float(np.mean(np.concatenate([s.psi[:-m] - s.psi[m:] for s in TEST]) ** 2))
+        assert max(single) < 0.2 * persistence  # a learnable signal, learnt
+        msg = f"{cls.__name__}, M = {max_lookahead}, m = {m}: test MSE {mse:.3g} rad², single-m seeds"
+        msg += f" {np.round(single, 6)}, band {band}"
+        if cls is MultiHorizonEncoderPredictor:
+            assert mse <= band[1], msg  # better than the single-m net is no fault
+        else:  # the broken targets: worse than the training noise
+            assert not ok and mse > band[1], msg
 
 
 def test_training_windows_have_all_M_targets_and_only_the_past() -> None:
@@ -163,21 +182,60 @@ def test_training_windows_have_all_M_targets_and_only_the_past() -> None:
     np.testing.assert_array_equal(sliding_targets(psi, 3, 2)[:, 1], sliding_windows(psi, 3, 2)[1])
 
 
-# -- 2. M = 1 is the paper encoder; the paper encoder is unchanged -------------------------------
-def test_with_one_horizon_it_is_the_paper_encoder_bit_for_bit() -> None:
-    train, val = [with_gaps(sines(1, 300), 1)], [sines(2, 150)]
-    enc = EncoderPredictor(R, 1, SMALL, QUICK).fit(train, val)
-    mh = MultiHorizonEncoderPredictor(R, 1, 1, SMALL, QUICK, fps=FPS).fit(train, val)
-    for (k, a), (k2, b) in zip(enc.net_.state_dict().items(), mh.net_.state_dict().items()):
-        assert k == k2 and torch.equal(a, b), k
-    s = with_gaps(TEST[0], 5)
-    assert np.array_equal(enc.predict_series(s), mh.predict_series(s), equal_nan=True)
-    enc.reset()
+# -- 2. the parametrisation; the paper encoder is unchanged ---------------------------------------
+def test_it_learns_relative_windows_and_displacements_scaled_by_persistence_error(monkeypatch) -> None:
+    """What ``train`` is handed, by hand: inputs (window − x_last) / s, s the power of two nearest
+    their RMS; targets ψ[n + h] − x_last over their RMS at each h (persistence's RMS error)."""
+    seen = {}
+    real_train = base_module.train
+
+    def spy(net, data, cfg, **kwargs):
+        seen["data"] = data
+        return real_train(net, data, cfg, **kwargs)
+
+    monkeypatch.setattr(base_module, "train", spy)
+    train, val = [with_gaps(sines(1, 300), 1), sines(3, 200)], [sines(2, 150)]
+    mh = MultiHorizonEncoderPredictor(R, M, 1, SMALL, QUICK, fps=FPS).fit(train, val)
+    xs, ys = [], []
+    for s in train:  # the windows by hand: filled, seen by their end, all M targets finite
+        filled, ok = fill_missing(s.z[:, 0])
+        for n in range(R - 1, len(s) - M):
+            if ok[n]:
+                xs.append(filled[n - R + 1 : n + 1])
+                ys.append(s.psi[n + 1 : n + M + 1])
+    x, y = np.array(xs), np.array(ys)  # (W, r), (W, M)
+    rel, disp = x - x[:, -1:], y - x[:, -1:]
+    rms_in = np.sqrt(np.mean(rel[:, :-1] ** 2))
+    s_in = float(mh.x_scaler_.scale_)
+    assert float(mh.x_scaler_.min_) == 0.0 and math.log2(s_in) == round(math.log2(rms_in))  # a power of two
+    np.testing.assert_allclose(mh.y_scaler_.min_, 0.0, atol=0)
+    np.testing.assert_allclose(mh.y_scaler_.scale_, np.sqrt(np.mean(disp**2, axis=0)), rtol=1e-12)
+    sx, sy = seen["data"].fit_scalers()
+    assert sx is mh.x_scaler_ and sy is mh.y_scaler_  # the scalers train used, not min-max ones
+    np.testing.assert_allclose(sx.transform(seen["data"].x[..., 0]), rel / s_in, rtol=0, atol=1e-12)
+    scaled = sy.transform(seen["data"].y)
+    np.testing.assert_allclose(scaled, disp / mh.y_scaler_.scale_, rtol=1e-12)
+    np.testing.assert_allclose(np.mean(scaled**2, axis=0), 1.0, rtol=1e-9)  # every horizon weighs alike
+    assert 0.5 < rms_in / s_in < 2.0
+
+
+def test_a_network_that_outputs_zero_forecasts_persistence(fitted) -> None:
+    """Zero displacement is persistence: with the output layer zeroed, every forecast — any
+    horizon, beyond M included, batch or step by step — is the last observation, bit for bit."""
+    mh = copy.deepcopy(fitted)
+    with torch.no_grad():
+        mh.net_.out.weight.zero_()
+        mh.net_.out.bias.zero_()
+    s = with_gaps(TEST[0], 7)
+    filled, ok = fill_missing(s.z[:, 0])
+    last = np.where(ok, filled, np.nan)  # the last finite observation, NaN before the first
+    tau = np.random.default_rng(8).uniform(0.0, 1.5 * M / FPS, len(s))
+    for horizons in (None, tau):
+        assert np.array_equal(mh.predict_series(s, horizons), last, equal_nan=True)
     mh.reset()
-    for v in s.z[:, 0]:
-        a, b = enc.step(v), mh.step(v)
-        assert a == b or (math.isnan(a) and math.isnan(b))
-    assert enc.val_mse_ == mh.val_mse_ and enc.val_mse_persistence_ == mh.val_mse_persistence_
+    steps = [mh.step(v, float(h)) for v, h in zip(s.z[:, 0], tau)]
+    assert np.array_equal(steps, last, equal_nan=True)
+    assert [mh.forecast_at(k / (2 * FPS)) for k in range(2 * M + 3)] == [last[-1]] * (2 * M + 3)
 
 
 def test_the_paper_encoder_keeps_its_architecture() -> None:
@@ -195,12 +253,14 @@ def test_the_paper_encoder_keeps_its_architecture() -> None:
 
 # -- 3. horizons ---------------------------------------------------------------------------------
 def outputs_by_hand(pred: MultiHorizonEncoderPredictor, window: np.ndarray) -> np.ndarray:
-    """The M outputs (rad) for a window (r,) of observations, by the torch modules in float64."""
-    sc = pred.x_scaler_
+    """The forecasts (rad) at h = 1 … M for a window (r,) of observations, by the torch modules
+    in float64: the window's last value plus the displacements the net gives for the window
+    relative to that value (over s), each times its horizon's scale."""
+    s, scale = float(pred.x_scaler_.scale_), np.asarray(pred.y_scaler_.scale_)
     net = copy.deepcopy(pred.net_).double().eval()
     with torch.no_grad():
-        x = torch.from_numpy(sc.transform(window)).view(1, -1, 1)  # (1, r, 1)
-        return sc.inverse_transform(net.forward_modules(x)[0].numpy())  # (M,)
+        x = torch.from_numpy((window - window[-1]) / s).view(1, -1, 1)  # (1, r, 1)
+        return window[-1] + net.forward_modules(x)[0].numpy() * scale  # (M,)
 
 
 def test_integer_horizons_give_the_outputs_and_fractions_interpolate(fitted) -> None:
@@ -211,7 +271,7 @@ def test_integer_horizons_give_the_outputs_and_fractions_interpolate(fitted) -> 
         fitted.step(v)
     y = outputs_by_hand(fitted, z[40 - R : 40])  # (M,)
     at = [fitted.forecast_at(k / FPS) for k in range(M + 1)]  # τ = k / fps: not exact in binary
-    assert at[0] == pytest.approx(z[39], abs=1e-12)  # h = 0: persistence, the window's last observation
+    assert at[0] == z[39]  # h = 0: persistence, the window's last observation, exactly
     np.testing.assert_allclose(at[1:], y, rtol=0, atol=1e-6)  # float64 modules vs numpy plan
     for k in range(M):  # fractions: the line between outputs k and k + 1, by hand
         for w in (0.25, 0.5, 0.9):
@@ -357,6 +417,9 @@ def test_save_load_round_trip(fitted, tmp_path) -> None:
     loaded = MultiHorizonEncoderPredictor.load(path)
     assert loaded.get_params() == mine.get_params() and loaded.name == "mh25"
     assert (loaded.window, loaded.max_lookahead, loaded.lookahead, loaded.fps) == (8, 4, 2, 25.0)
+    assert loaded.x_scaler_.to_dict() == mine.x_scaler_.to_dict() and loaded.x_scaler_.to_dict()["scalar"]
+    assert loaded.y_scaler_.to_dict() == mine.y_scaler_.to_dict()  # the 4 horizons' scales
+    assert len(loaded.y_scaler_.to_dict()["scale"]) == 4
     s = at_fps(with_gaps(TEST[1], 6), 25.0)
     tau = np.linspace(0.0, 0.2, len(s))
     assert np.array_equal(loaded.predict_series(s, tau), mine.predict_series(s, tau), equal_nan=True)
@@ -365,11 +428,34 @@ def test_save_load_round_trip(fitted, tmp_path) -> None:
     paper = EncoderPredictor(R, 1, SMALL, QUICK).fit(TRAIN[:1], VAL).save(tmp_path / "enc")
     with pytest.raises(ValueError, match="not a MultiHorizonEncoderPredictor"):
         MultiHorizonEncoderPredictor.load(paper)
+    doc = json.loads(path.read_text())  # a checkpoint of the shared-scale parametrisation: refused
+    doc["scalers"]["y"] = doc["scalers"]["x"]
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="one scale per horizon"):
+        MultiHorizonEncoderPredictor.load(path)
     summary = fitted.training_summary()
     assert summary["max_lookahead"] == M and len(summary["val_mse_by_horizon"]) == M
     assert summary["val_mse"] == summary["val_mse_by_horizon"][LOOKAHEAD - 1]
     assert summary["val_mse"] < summary["val_mse_persistence"]
     assert loaded.training_summary()["val_mse_by_horizon"] is None  # training is not in a checkpoint
+
+
+def test_the_summary_reports_the_validation_mse_at_the_current_lookahead(fitted) -> None:
+    """The runner scores a fitted copy at each m by setting its lookahead: its summary's val_mse
+    and val_mse_persistence are then those at m, which are (by hand) the MSEs on the validation
+    windows of the forecast and of the last observation m frames ahead."""
+    v = VAL[0]
+    n = np.arange(R - 1, len(v) - M)  # the validation windows' last frames (all M targets exist)
+    for m in (1, 2, M, LOOKAHEAD):
+        mh = copy.deepcopy(fitted)
+        mh.lookahead = m
+        summary = mh.training_summary()
+        forecast = mh.predict_series(v)[n]
+        assert summary["val_mse"] == pytest.approx(np.mean((forecast - v.psi[n + m]) ** 2), rel=1e-9)
+        assert summary["val_mse_persistence"] == pytest.approx(np.mean((v.z[n, 0] - v.psi[n + m]) ** 2), rel=1e-12)
+        assert (summary["val_mse"], summary["val_mse_persistence"]) == (mh.val_mse_, mh.val_mse_persistence_)
+        assert summary["val_mse_by_horizon"] == fitted.val_mse_by_horizon_  # all M, whatever m
+    assert fitted.training_summary()["val_mse"] == fitted.val_mse_by_horizon_[LOOKAHEAD - 1]
 
 
 def test_the_predictor_contract() -> None:
