@@ -14,7 +14,8 @@ replaces, in one process:
   (11 glove channels → 16 joints): numpy, and the torch forward at batch 1;
 * the whole paper pipeline per frame (Algorithm 1): KinRegressor on one q_arh, the two encoder
   steps and the stacking ensemble, numpy and torch;
-* ``predict_series`` throughput (frames/s, batched, torch).
+* ``predict_series`` throughput (frames/s, batched, torch);
+* ``MultiHorizonEncoderPredictor.step`` (M = 24, r = 10), alone and with a horizon per frame.
 
 The paper quotes 10.1–35.5 ms per prediction; the targets here are ≤ 20 µs per encoder step
 and ≤ 50 µs p50 for the whole pipeline per frame. Latency
@@ -44,6 +45,7 @@ from evaluation.timing import cpu_name
 from models import (
     EncoderPredictor,
     MappingNet,
+    MultiHorizonEncoderPredictor,
     Preset,
     TrainConfig,
     fit_paper_pipeline,
@@ -158,8 +160,20 @@ def main(argv: list[str] | None = None) -> int:
         enc.predict_series(ser)
         fps = len(ser) / (time.perf_counter() - t0)
         rows.append((f"  predict_series, unfolded r={r}", "-", "-", f"{fps:,.0f} frames/s (batched)"))
+
         for b in net.blocks:
             b.attn.folded = True
+
+    # the multi-horizon encoder (M = 24 outputs), r = 10: step alone, and with a horizon per frame
+    mh = MultiHorizonEncoderPredictor(10, 24, 3, train_config=fit_cfg, fps=30.0)
+    mh.fit([Series(ser.t[:2000], z[:2000], ("vis",), z[:2000])])
+    taus = 0.02 + 0.8 * np.random.default_rng(1).random(n)  # 20-820 ms: between outputs, some clamped
+    mh.reset()
+    p50, p99 = timed(mh.step, [(v,) for v in z], args.warmup)
+    rows.append(("MultiHorizonEncoderPredictor.step M=24", f"{p50:.1f}", f"{p99:.1f}", "numpy plan, r = 10"))
+    mh.reset()
+    p50, p99 = timed(mh.step, list(zip(z, taus)), args.warmup)
+    rows.append(("  step(z, horizon) M=24", f"{p50:.1f}", f"{p99:.1f}", "a new horizon every frame"))
 
     sessions = fake_sessions(3, 400, 1)
     pipe = fit_paper_pipeline(sessions[:2], sessions[2:], Preset.QUICK, progress=False)
