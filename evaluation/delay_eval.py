@@ -100,6 +100,15 @@ class DelaySource:
             v = np.percentile(self.source.rtt_ms, 100.0 * q)
         return {f"p{round(100 * p)}": float(self.share * x) for p, x in zip(q, v)}
 
+    def has_mass(self, lo_ms: float, hi_ms: float, first: bool = False) -> bool:
+        """Whether the delay distribution puts any value in (lo, hi] ([0, hi] for the first bin):
+        a bin without is empty by construction (a constant trace's upper bins), not for want of
+        test data."""
+        if isinstance(self.source, RTTModel):
+            return hi_ms > lo_ms  # a continuous distribution
+        d = self.share * self.source.rtt_ms
+        return bool(np.any((d <= hi_ms) & ((d > lo_ms) | first)))
+
     def describe(self) -> dict[str, Any]:
         """The ``source`` entry of the results' ``delay_trace`` section."""
         summary = None
@@ -297,6 +306,9 @@ def score_at_delays(
                     clamped += int(np.sum(pred.beyond_range(p["tau"])[mk]))
                     break
         e = np.concatenate(e_all)
+        if e.size == 0:  # no frame's target lies inside its session (delays longer than the test parts)
+            skipped.append({"model": spec.key, "reason": "no scored frame: every delay reaches past its session's end"})
+            continue
         if not np.all(np.isfinite(e)):
             skipped.append(
                 {"model": spec.key, "reason": f"non-finite forecasts on {int(np.sum(~np.isfinite(e)))} scored frames"}
@@ -359,7 +371,11 @@ def score_at_delays(
         "fps": fps,
         "threshold_deg": threshold_deg,
         "quantiles_ms": q,
-        "bins": [_bin(lab, edges[b], edges[b + 1], bins == b, seg) for b, lab in enumerate(BIN_LABELS)],
+        "bins": [
+            _bin(lab, edges[b], edges[b + 1], bins == b, seg)
+            | {"possible": src.has_mass(edges[b], edges[b + 1], b == 0)}
+            for b, lab in enumerate(BIN_LABELS)
+        ],
         "frames": int(d_ms.size),
         "delay_ms_scored": _spread(d_ms),
         "trained_lookaheads": sorted(int(m) for m in trained),

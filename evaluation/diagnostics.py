@@ -136,7 +136,7 @@ def diagnose(doc: Mapping[str, Any]) -> list[dict[str, str]]:
         ``mapping`` (``n``, ``rmse``, ``skill``, ``baseline``, ``learned``, ``split``,
         ``split_sessions``); ``filter_fits["Model/stream"][str(m)]["at_bound"]`` (the filter
         parameters fitted onto an edge of their search); ``delay_trace`` (``bins[i]``: ``label``,
-        ``n``, ``segments``; ``models[j]``: ``model``, ``stream``, ``how``, ``trained``,
+        ``n``, ``segments``, ``possible``; ``models[j]``: ``model``, ``stream``, ``how``, ``trained``,
         ``max_lookahead``, ``beyond_trained``; ``frames``). Any of them may be missing.
 
     Returns
@@ -689,8 +689,8 @@ def _delay_bin_thin(doc: Mapping[str, Any]) -> list[_Warning]:
     for b in _seq(dt.get("bins")):
         b = _map(b)
         n, label = _num(b.get("n")), b.get("label")
-        if n is None or label is None or n >= MIN_DELAY_BIN_FRAMES:
-            continue
+        if n is None or label is None or n >= MIN_DELAY_BIN_FRAMES or b.get("possible") is False:
+            continue  # (a bin the distribution puts no delay in is empty by construction)
         seg = _num(b.get("segments"))
         where = f" from {int(seg)} test session(s)" if seg else ""
         if n == 0:

@@ -39,6 +39,10 @@ def test_thin_and_empty_delay_bins() -> None:
     assert w[1]["message"].startswith("No scored frame met a delay in the bin > p99")
     assert _of(_doc(ns=(600, 300, MIN_DELAY_BIN_FRAMES, MIN_DELAY_BIN_FRAMES)), "delay_bin_thin") == []
     assert _of({}, "delay_bin_thin") == []  # a run without a trace: nothing to say
+    doc = _doc(ns=(900, 0, 0, 0))  # a constant trace: the upper bins cannot hold a delay
+    for b in doc["delay_trace"]["bins"][1:]:
+        b["possible"] = False
+    assert _of(doc, "delay_bin_thin") == []
 
 
 def test_networks_asked_beyond_their_training() -> None:

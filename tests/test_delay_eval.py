@@ -247,3 +247,25 @@ def test_model_source_draws_a_fresh_series_per_session() -> None:
     assert not np.array_equal(da, db)
     assert np.array_equal(da, src.delays(a, 0, 0))  # the same seed and index: the same series
     assert replace(src, share=0.5).delays(a, 0, 0) == pytest.approx(da / 2)
+
+
+def test_delays_longer_than_the_sessions_score_nothing_and_say_why() -> None:
+    short = _ramp(n=5)  # 0.4 s long; every delay of the trace but 100-300 ms reaches past its end
+    src = DelaySource(RTTTrace(np.full(10, 1000.0), t=np.arange(10) * DT))  # 1 s everywhere
+    out = _score([(_spec("Persistence"), [{1: Persistence(1)}])], [[short]], src)
+    assert out["frames"] == 0 and out["models"] == [] and out["verdict"]["overall"] is None
+    assert out["skipped"] == [
+        {"model": "Persistence/vis", "reason": "no scored frame: every delay reaches past its session's end"}
+    ]
+
+
+def test_a_bin_the_distribution_cannot_fill_is_marked_impossible() -> None:
+    """A constant trace puts every delay at its p50: the upper bins are empty by construction
+    (no warning about thin test data), unlike a bin a short test merely missed."""
+    const = DelaySource(RTTTrace(np.full(10, 100.0), t=np.arange(10) * DT))
+    out = _score([(_spec("Persistence"), [{1: Persistence(1)}])], [[_ramp()]], const)
+    assert [b["possible"] for b in out["bins"]] == [True, False, False, False]
+    four = _score([(_spec("Persistence"), [{1: Persistence(1)}])], [[_ramp()]], DelaySource(_trace()))
+    assert [b["possible"] for b in four["bins"]] == [True, True, True, True]
+    model = DelaySource(RTTModel.from_string("lognormal:median=80,sigma=0.3"))
+    assert model.has_mass(80.0, 81.0) and not model.has_mass(80.0, 80.0)
