@@ -62,9 +62,11 @@ def test_networks_asked_beyond_their_training() -> None:
 def test_delay_mcs_that_keeps_far_worse_models() -> None:
     models = [
         _model("A", 1e-4, [1e-4, 1e-4, 2e-4, None]),
-        _model("B", 5e-4, [5e-4, 2.5e-3, 5e-4, None]),  # 25x A in the second bin only
+        # 30x A in the first bin, but outside its confidence set: nothing to say; 25x A in the
+        # second, inside it: the set cannot separate them
+        _model("B", 5e-4, [3e-3, 2.5e-3, 5e-4, None]),
     ]
-    mcs = {"overall": ["A", "B"], "bins": [["A/vis", "B/vis"], ["A/vis", "B/vis"], ["A/vis"], None]}
+    mcs = {"overall": ["A", "B"], "bins": [["A/vis"], ["A/vis", "B/vis"], ["A/vis"], None]}
     mcs["overall"] = ["A/vis", "B/vis"]
     w = _of(_doc(models=models, mcs=mcs), "mcs_without_power")
     assert [x["subject"] for x in w] == ["delay bin p50–p90"]

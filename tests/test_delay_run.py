@@ -194,3 +194,17 @@ def test_bad_delay_options_exit_2(extra, words, tmp_path, capsys) -> None:
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and words in err, err
     assert not (tmp_path / "rep").exists()
+
+
+def test_the_multi_horizon_encoder_joins_a_default_run_only_at_each_frames_delay() -> None:
+    from evaluation.registry import default_specs
+    from evaluation.runner import _selected
+
+    plain, _ = default_specs({"preset": "quick", "max_lookahead": 10})
+    trace, _ = default_specs({"preset": "quick", "max_lookahead": 10, "per_frame_delay": True})
+    mh = {"EncoderMH/vis", "EncoderMH/kin"}
+    assert not mh & {s.key for s in _selected(plain, ())}  # a run without a trace: as before
+    assert mh <= {s.key for s in _selected(trace, ())}
+    assert {s.key for s in _selected(plain, ("EncoderMH/vis",))} == {"EncoderMH/vis"}  # named, it runs
+    built = next(s for s in trace if s.key == "EncoderMH/vis").build(3, {"fps": 30.0})
+    assert built.max_lookahead == 10 and built.lookahead == 3 and built.fps == 30.0
