@@ -1384,8 +1384,11 @@ def _delay_trace(
         if not fits:
             continue
         fits = [{m: p for m, p in per.items() if (m, spec.key) not in failed} for per in fits]
-        if all(fits):
-            models.append((spec, fits))
+        if not all(fits):
+            continue
+        if spec.fit_once and not any(_fits_per_lookahead(p) for per in fits for p in per.values()):
+            fits = [{min(per): per[min(per)]} for per in fits]  # one fit serves every m: forecast once
+        models.append((spec, fits))
     fixed_best = {}
     for m_text, st in statistics.items():
         best = st.get("best") if isinstance(st, Mapping) else None
